@@ -1,0 +1,3 @@
+//! One file per subcommand: each has an `Args` (clap) and a `run` returning the exit code.
+
+pub mod dictionaries;

@@ -1,0 +1,7 @@
+//! markerloc: where is the robot, from one camera and printed ArUco markers.
+//!
+//! The library is the product; the `markerloc` binary is a thin shell over it.
+//! One frame flows top to bottom: image → `detect` → pose → localisation → sinks.
+
+pub mod dictionary;
+pub mod image;
