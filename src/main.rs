@@ -19,12 +19,24 @@ struct Cli {
 enum Command {
     /// List the predefined dictionaries (OpenCV's names) with their sizes.
     Dictionaries,
+    /// Draw one marker: PNG/JPEG pixel-identical to OpenCV's generateImageMarker, or SVG.
+    Marker(cli::marker::Args),
+    /// Draw a ChArUco board: PNG/JPEG pixel-identical to OpenCV's CharucoBoard::generateImage, or SVG.
+    Charuco(cli::charuco::Args),
+    /// Printable pages of markers at an exact size in mm, labelled (SVG, PDF or PNG at a DPI).
+    Sheet(cli::sheet::Args),
+    /// Generate a custom dictionary maximising the minimum Hamming distance (JSON).
+    Dictionary(cli::dictionary::Args),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Dictionaries => cli::dictionaries::run(),
+        Command::Marker(a) => cli::marker::run(a),
+        Command::Charuco(a) => cli::charuco::run(a),
+        Command::Sheet(a) => cli::sheet::run(a),
+        Command::Dictionary(a) => cli::dictionary::run(a),
     };
     match result {
         Ok(code) => code,

@@ -1,3 +1,7 @@
 //! One file per subcommand: each has an `Args` (clap) and a `run` returning the exit code.
 
+pub mod charuco;
 pub mod dictionaries;
+pub mod dictionary;
+pub mod marker;
+pub mod sheet;
