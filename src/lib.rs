@@ -5,3 +5,4 @@
 
 pub mod dictionary;
 pub mod image;
+pub mod synth;

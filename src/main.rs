@@ -19,12 +19,15 @@ struct Cli {
 enum Command {
     /// List the predefined dictionaries (OpenCV's names) with their sizes.
     Dictionaries,
+    /// Render synthetic marker scenes with exact ground truth (tests, evaluation, demos).
+    Synth(cli::synth::Args),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Dictionaries => cli::dictionaries::run(),
+        Command::Synth(args) => cli::synth::run(args),
     };
     match result {
         Ok(code) => code,

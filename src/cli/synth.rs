@@ -1,0 +1,276 @@
+//! `markerloc synth`: render synthetic marker scenes with exact ground truth.
+
+use clap::Args as ClapArgs;
+use markerloc::dictionary::Dictionary;
+use markerloc::image::io::{load_gray, save_gray};
+use markerloc::synth::{
+    random_scene, render, texture, Background, Effects, RandomSceneOptions, Rng, SynthCamera,
+};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+const EXAMPLES: &str = "\
+Examples:
+  markerloc synth -o /tmp/set                          10 VGA images, 4 DICT_4X4_50 markers each
+  markerloc synth --dict DICT_6X6_250 --count 100 --markers 4 --clutter 0.6 \\
+                  --blur 0..1.2 --noise 0..4 --jpeg 85 -o /tmp/set6
+  markerloc synth --min-px 12 --max-px 40 -o /tmp/small   small markers only
+  markerloc synth --no-markers --count 50 --clutter 1 -o /tmp/fp     false-positive set
+  markerloc synth --background ../shared/data/backgrounds/robo_industrial -o /tmp/real
+  markerloc synth --dist -0.28,0.09,0,0,0 -o /tmp/fisheyeish          radial distortion
+
+Writes DIR/scene_NNNN.png, DIR/scene_NNNN.json (ground truth) and DIR/truth.jsonl (one truth per
+line with \"image\" relative to DIR). Corners are OpenCV's: order TL, TR, BR, BL of the marker's
+canonical orientation; the centre of the top-left pixel is (0,0). Numeric effect options accept a
+value or a range A..B drawn uniformly per image. The same --seed gives byte-identical files.";
+
+/// Render synthetic marker scenes with exact ground truth (for tests, evaluation and demos).
+#[derive(ClapArgs, Debug)]
+#[command(after_help = EXAMPLES)]
+pub struct Args {
+    /// Dictionary: OpenCV name (DICT_4X4_50, ...) or a dictionary file.
+    #[arg(long, default_value = "DICT_4X4_50")]
+    pub dict: String,
+    /// Number of images.
+    #[arg(long, default_value_t = 10)]
+    pub count: usize,
+    /// Markers per image (fewer if they do not fit).
+    #[arg(long, default_value_t = 4)]
+    pub markers: usize,
+    /// Marker-free images (false-positive sets).
+    #[arg(long)]
+    pub no_markers: bool,
+    /// Image size WxH.
+    #[arg(long, default_value = "640x480", value_parser = parse_size)]
+    pub size: (usize, usize),
+    /// Seed; image k uses a seed derived from (seed, k).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Smallest marker side in pixels.
+    #[arg(long, default_value_t = 15.0)]
+    pub min_px: f64,
+    /// Largest marker side in pixels.
+    #[arg(long, default_value_t = 300.0)]
+    pub max_px: f64,
+    /// Nearest marker distance (m).
+    #[arg(long, default_value_t = 0.2)]
+    pub min_dist: f64,
+    /// Farthest marker distance (m).
+    #[arg(long, default_value_t = 3.0)]
+    pub max_dist: f64,
+    /// Largest tilt between marker normal and line of sight (degrees).
+    #[arg(long, default_value_t = 70.0)]
+    pub max_tilt_deg: f64,
+    /// Focal length in pixels (default 0.85 × width).
+    #[arg(long)]
+    pub fx: Option<f64>,
+    /// Distortion k1,k2,p1,p2,k3 (OpenCV order).
+    #[arg(long, value_parser = parse_dist, allow_hyphen_values = true)]
+    pub dist: Option<[f64; 5]>,
+    /// Black border width in cells.
+    #[arg(long, default_value_t = 1)]
+    pub border_bits: u32,
+    /// White quiet zone around the border, in cells.
+    #[arg(long, default_value_t = 1.0)]
+    pub quiet_cells: f64,
+    /// `procedural` or a directory of background photos (png/jpg).
+    #[arg(long, default_value = "procedural")]
+    pub background: String,
+    /// Procedural clutter 0..1 (value or range).
+    #[arg(long, default_value = "0.5", value_parser = parse_range)]
+    pub clutter: (f64, f64),
+    /// Gaussian blur sigma in pixels (value or range).
+    #[arg(long, default_value = "0", value_parser = parse_range)]
+    pub blur: (f64, f64),
+    /// Gaussian noise sigma in grey levels (value or range).
+    #[arg(long, default_value = "0", value_parser = parse_range)]
+    pub noise: (f64, f64),
+    /// Lighting gradient strength 0..1 (value or range; random direction).
+    #[arg(long, default_value = "0", value_parser = parse_range)]
+    pub light: (f64, f64),
+    /// Vignette 0..1 (value or range).
+    #[arg(long, default_value = "0", value_parser = parse_range)]
+    pub vignette: (f64, f64),
+    /// JPEG quality 1..100 (round trip; default lossless).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=100))]
+    pub jpeg: Option<u8>,
+    /// Samples per pixel per axis (edges get 4× more, up to 16).
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=16))]
+    pub supersample: u32,
+    /// Output directory (created).
+    #[arg(short = 'o', long)]
+    pub out: PathBuf,
+}
+
+fn parse_size(s: &str) -> Result<(usize, usize), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("'{s}': expected WxH, e.g. 640x480"))?;
+    let p = |v: &str| v.trim().parse::<usize>().map_err(|e| format!("'{s}': {e}"));
+    let (w, h) = (p(w)?, p(h)?);
+    if w < 8 || h < 8 || w > 8192 || h > 8192 {
+        return Err(format!("'{s}': width and height must be 8..=8192"));
+    }
+    Ok((w, h))
+}
+
+fn parse_range(s: &str) -> Result<(f64, f64), String> {
+    let p = |v: &str| {
+        v.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite() && *x >= 0.0)
+            .ok_or_else(|| format!("'{s}': expected a number ≥ 0 or a range A..B"))
+    };
+    let (a, b) = match s.split_once("..") {
+        Some((a, b)) => (p(a)?, p(b)?),
+        None => {
+            let v = p(s)?;
+            (v, v)
+        }
+    };
+    if b < a {
+        return Err(format!("'{s}': range end is below its start"));
+    }
+    Ok((a, b))
+}
+
+fn parse_dist(s: &str) -> Result<[f64; 5], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("'{s}': {e}")))
+        .collect::<Result<_, _>>()?;
+    if v.is_empty() || v.len() > 5 || v.iter().any(|x| !x.is_finite()) {
+        return Err(format!("'{s}': expected 1 to 5 numbers k1,k2,p1,p2,k3"));
+    }
+    let mut out = [0.0; 5];
+    out[..v.len()].copy_from_slice(&v);
+    Ok(out)
+}
+
+fn draw(rng: &mut Rng, (a, b): (f64, f64)) -> f64 {
+    if b > a {
+        rng.range(a, b)
+    } else {
+        a
+    }
+}
+
+fn background_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let rd = std::fs::read_dir(dir)
+        .map_err(|e| anyhow::anyhow!("{}: cannot list backgrounds: {e}", dir.display()))?;
+    let mut files: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                matches!(
+                    e.to_ascii_lowercase().as_str(),
+                    "png" | "jpg" | "jpeg" | "pgm"
+                )
+            })
+        })
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        anyhow::bail!("{}: no .png/.jpg/.pgm background images", dir.display());
+    }
+    Ok(files)
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let dict = Dictionary::resolve(&args.dict)?;
+    let (w, h) = args.size;
+    if args.min_px <= 0.0 || args.max_px < args.min_px {
+        anyhow::bail!(
+            "--min-px {} / --max-px {}: need 0 < min ≤ max",
+            args.min_px,
+            args.max_px
+        );
+    }
+    if args.min_dist <= 0.0 || args.max_dist < args.min_dist {
+        anyhow::bail!(
+            "--min-dist {} / --max-dist {}: need 0 < min ≤ max",
+            args.min_dist,
+            args.max_dist
+        );
+    }
+    if !(0.0..=89.0).contains(&args.max_tilt_deg) {
+        anyhow::bail!("--max-tilt-deg {} must be within 0..=89", args.max_tilt_deg);
+    }
+    let backgrounds = match args.background.as_str() {
+        "procedural" => None,
+        dir => Some(background_files(Path::new(dir))?),
+    };
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", args.out.display()))?;
+    let index_path = args.out.join("truth.jsonl");
+    let mut index = std::io::BufWriter::new(
+        std::fs::File::create(&index_path)
+            .map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", index_path.display()))?,
+    );
+    let f = args.fx.unwrap_or(0.85 * w as f64);
+    let mut camera = SynthCamera::centred(w, h, f);
+    if let Some(d) = args.dist {
+        camera.dist = d;
+    }
+    let mut total = 0usize;
+    for k in 0..args.count {
+        let seed = Rng::derive(args.seed, k as u64);
+        let mut rng = Rng::new(Rng::derive(seed, 77));
+        let mut opts = RandomSceneOptions::new(w, h, dict.clone());
+        opts.camera = Some(camera);
+        opts.markers = if args.no_markers { 0 } else { args.markers };
+        opts.min_px = args.min_px;
+        opts.max_px = args.max_px;
+        opts.min_dist_m = args.min_dist;
+        opts.max_dist_m = args.max_dist;
+        opts.max_tilt_deg = args.max_tilt_deg;
+        opts.border_bits = args.border_bits;
+        opts.quiet_cells = args.quiet_cells;
+        opts.clutter = draw(&mut rng, args.clutter).min(1.0);
+        opts.effects = Effects {
+            blur_sigma: draw(&mut rng, args.blur),
+            noise_sigma: draw(&mut rng, args.noise),
+            light_strength: draw(&mut rng, args.light).min(1.0),
+            light_dir_deg: rng.range(0.0, 360.0),
+            vignette: draw(&mut rng, args.vignette).min(1.0),
+            jpeg_quality: args.jpeg,
+            supersample: args.supersample,
+            seed: 0,
+        };
+        if let Some(files) = &backgrounds {
+            let path = &files[rng.below(files.len())];
+            let img = load_gray(path)?;
+            let fitted = texture::fit_cover(&img, w, h, rng.range(1.0, 1.6), rng.f64(), rng.f64())?;
+            opts.background = Some(Background::Image(fitted));
+        }
+        let spec = random_scene(seed, &opts);
+        let (img, mut truth) = render(&spec)?;
+        let name = format!("scene_{k:04}.png");
+        save_gray(&img, &args.out.join(&name))?;
+        truth.image = Some(name.clone());
+        let json_path = args.out.join(format!("scene_{k:04}.json"));
+        std::fs::write(&json_path, serde_json::to_string_pretty(&truth)? + "\n")
+            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", json_path.display()))?;
+        writeln!(index, "{}", serde_json::to_string(&truth)?)?;
+        total += truth.markers.len();
+        if !args.no_markers && truth.markers.len() < args.markers {
+            eprintln!(
+                "markerloc synth: {name}: placed {} of {} markers (no room left)",
+                truth.markers.len(),
+                args.markers
+            );
+        }
+    }
+    index.flush()?;
+    let summary = serde_json::json!({
+        "dir": args.out.display().to_string(),
+        "images": args.count,
+        "markers": total,
+        "dictionary": dict.name,
+        "truth": index_path.display().to_string(),
+    });
+    println!("{summary}");
+    Ok(ExitCode::SUCCESS)
+}

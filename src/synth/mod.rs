@@ -1,0 +1,291 @@
+//! Synthetic scenes with exact ground truth: ArUco markers posed in 3D in front of a pinhole
+//! (optionally distorted) camera, over procedural clutter or real photos, with blur, lighting,
+//! noise and JPEG artefacts.
+//!
+//! Tests, the evaluation scripts and the `markerloc synth` demo all use this, so every convention
+//! here is OpenCV's, to let OpenCV's detector score our truth independently:
+//! - pixel coordinates: the centre of the top-left pixel is (0, 0); pixel (i, j) covers
+//!   [i − ½, i + ½] × [j − ½, j + ½];
+//! - marker frame: x right, y up, z out of the printed face (towards the camera), object corners
+//!   TL (−L/2, L/2, 0), TR (L/2, L/2, 0), BR (L/2, −L/2, 0), BL (−L/2, −L/2, 0), L = the side
+//!   of the black border square (OpenCV's `markerLength`);
+//! - pose: `rvec`/`tvec` map marker-frame points into the camera frame (`solvePnP`'s output);
+//! - appearance: `generateImageMarker`'s cell grid (n + 2·border_bits cells per side, border black,
+//!   data bit i = row·n + col, 1 = white) plus a white quiet zone.
+//!
+//! Rendering is by inverse mapping: each pixel is supersampled, each sample's ray is undistorted
+//! and intersected with the marker planes (nearest hit wins), so perspective, distortion and
+//! partial coverage are exact up to the sampling density (see `raster`).
+//! Everything is deterministic for a seed: the PRNG is our own SplitMix64, not `rand`'s streams.
+
+pub mod camera;
+pub mod effects;
+pub mod raster;
+pub mod scene;
+pub mod texture;
+pub mod truth;
+
+pub use camera::SynthCamera;
+pub use scene::{random_scene, RandomSceneOptions};
+pub use truth::{GroundTruth, MarkerTruth};
+
+use crate::dictionary::Dictionary;
+use crate::image::GrayImage;
+use nalgebra::{Matrix3, Rotation3, Vector3};
+
+/// Everything needed to render one image.
+#[derive(Clone, Debug)]
+pub struct SceneSpec {
+    pub width: usize,
+    pub height: usize,
+    pub camera: SynthCamera,
+    pub dictionary: Dictionary,
+    pub markers: Vec<MarkerPlacement>,
+    pub background: Background,
+    pub effects: Effects,
+    /// Grey levels of the printed black and white (paper) before lighting; real prints are never
+    /// 0/255, and keeping headroom lets noise and lighting act on both sides.
+    pub marker_levels: [u8; 2],
+}
+
+/// One printed marker placed in the camera frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MarkerPlacement {
+    pub id: u32,
+    /// Side of the black border square in metres (OpenCV's `markerLength`).
+    pub length_m: f64,
+    /// Rotation of the marker frame into the camera frame (Rodrigues vector, `solvePnP` convention).
+    pub rvec: [f64; 3],
+    /// Marker centre in the camera frame, metres.
+    pub tvec: [f64; 3],
+    /// Black border width in cells (OpenCV's `borderBits`, usually 1).
+    pub border_bits: u32,
+    /// White margin around the border, in cells, so the border has contrast on any background.
+    pub quiet_cells: f64,
+}
+
+impl MarkerPlacement {
+    /// A placement from a rotation matrix (marker → camera) and translation.
+    pub fn from_rotation(id: u32, length_m: f64, rot: &Matrix3<f64>, tvec: [f64; 3]) -> Self {
+        let r = Rotation3::from_matrix(rot).scaled_axis();
+        Self {
+            id,
+            length_m,
+            rvec: [r.x, r.y, r.z],
+            tvec,
+            border_bits: 1,
+            quiet_cells: 1.0,
+        }
+    }
+
+    /// A placement from a 4x4 homogeneous pose (row-major, marker → camera).
+    pub fn from_pose_matrix(id: u32, length_m: f64, pose: &[[f64; 4]; 4]) -> Self {
+        let rot = Matrix3::from_fn(|r, c| pose[r][c]);
+        Self::from_rotation(id, length_m, &rot, [pose[0][3], pose[1][3], pose[2][3]])
+    }
+
+    /// Rotation matrix marker → camera.
+    pub fn rotation(&self) -> Matrix3<f64> {
+        rodrigues(self.rvec)
+    }
+
+    /// The 3D corners (TL, TR, BR, BL) of the black border square in the camera frame.
+    pub fn corners_camera(&self) -> [Vector3<f64>; 4] {
+        self.square_camera(self.length_m / 2.0)
+    }
+
+    /// Corners of the axis-aligned square of half-side `h` (marker frame) in the camera frame.
+    pub(crate) fn square_camera(&self, h: f64) -> [Vector3<f64>; 4] {
+        let r = self.rotation();
+        let t = Vector3::from(self.tvec);
+        [(-h, h), (h, h), (h, -h), (-h, -h)].map(|(x, y)| r * Vector3::new(x, y, 0.0) + t)
+    }
+
+    /// Half-side of the printed sheet including the quiet zone, metres.
+    pub(crate) fn outer_half(&self, marker_size: usize) -> f64 {
+        let cells = marker_size as f64 + 2.0 * self.border_bits as f64;
+        self.length_m / 2.0 + self.quiet_cells.max(0.0) * self.length_m / cells
+    }
+}
+
+/// Rotation matrix of a Rodrigues vector.
+pub fn rodrigues(rvec: [f64; 3]) -> Matrix3<f64> {
+    *Rotation3::from_scaled_axis(Vector3::from(rvec)).matrix()
+}
+
+/// What is behind the markers.
+#[derive(Clone, Debug)]
+pub enum Background {
+    /// Deterministic clutter: smooth noise plus `clutter` (0..1) × many edges, quads, lines,
+    /// checker patches and text.
+    Procedural { seed: u64, clutter: f64 },
+    /// A photo; resized to cover the image and centre-cropped if its size differs.
+    Image(GrayImage),
+    /// A flat grey (clean test scenes).
+    Uniform(u8),
+}
+
+/// Image degradations, applied in physical order: lighting (scene) → blur (optics) → noise
+/// (sensor) → 8-bit quantisation → JPEG (transport).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Effects {
+    /// Gaussian blur sigma in pixels (0 = none).
+    pub blur_sigma: f64,
+    /// Gaussian noise sigma in grey levels (0 = none).
+    pub noise_sigma: f64,
+    /// Linear lighting gradient: gain varies by ±strength across the image along `light_dir_deg`
+    /// (0° = brighter to the right, 90° = brighter downwards).
+    pub light_strength: f64,
+    pub light_dir_deg: f64,
+    /// Vignette: gain falls by this fraction at the corners (quadratic in radius).
+    pub vignette: f64,
+    /// JPEG round trip at this quality (None = lossless).
+    pub jpeg_quality: Option<u8>,
+    /// Samples per pixel per axis on flat areas; pixels whose samples disagree (edges) are
+    /// resampled at 4× this density (capped at 16), so edges get ≥ 256 coverage levels.
+    pub supersample: u32,
+    /// Seed of the sensor noise.
+    pub seed: u64,
+}
+
+impl Default for Effects {
+    fn default() -> Self {
+        Self {
+            blur_sigma: 0.0,
+            noise_sigma: 0.0,
+            light_strength: 0.0,
+            light_dir_deg: 0.0,
+            vignette: 0.0,
+            jpeg_quality: None,
+            supersample: 4,
+            seed: 0,
+        }
+    }
+}
+
+impl SceneSpec {
+    /// A clean scene (uniform grey background, no effects) with no markers yet.
+    pub fn new(width: usize, height: usize, camera: SynthCamera, dictionary: Dictionary) -> Self {
+        Self {
+            width,
+            height,
+            camera,
+            dictionary,
+            markers: Vec::new(),
+            background: Background::Uniform(128),
+            effects: Effects::default(),
+            marker_levels: [20, 235],
+        }
+    }
+}
+
+/// Render the scene and its ground truth.
+///
+/// Errors on an empty image size, a marker id outside the dictionary, a non-positive marker
+/// length or an invalid camera; never panics on such input.
+pub fn render(spec: &SceneSpec) -> anyhow::Result<(GrayImage, GroundTruth)> {
+    validate(spec)?;
+    let bg = texture::background_image(&spec.background, spec.width, spec.height)?;
+    let mut buf = raster::rasterise(spec, &bg)?;
+    effects::apply(&mut buf, spec.width, spec.height, &spec.effects);
+    let mut img = effects::quantise(&buf, spec.width, spec.height)?;
+    if let Some(q) = spec.effects.jpeg_quality {
+        img = crate::image::io::jpeg_roundtrip(&img, q)?;
+    }
+    let truth = GroundTruth::from_spec(spec);
+    Ok((img, truth))
+}
+
+fn validate(spec: &SceneSpec) -> anyhow::Result<()> {
+    if spec.width == 0 || spec.height == 0 {
+        anyhow::bail!("scene size {}x{} is empty", spec.width, spec.height);
+    }
+    if spec.width.saturating_mul(spec.height) > 100_000_000 {
+        anyhow::bail!("scene size {}x{} is too large", spec.width, spec.height);
+    }
+    spec.camera.validate()?;
+    let n = spec.dictionary.len();
+    for (i, m) in spec.markers.iter().enumerate() {
+        if m.id as usize >= n {
+            anyhow::bail!(
+                "marker {i}: id {} is not in {} ({} markers)",
+                m.id,
+                spec.dictionary.name,
+                n
+            );
+        }
+        if !(m.length_m.is_finite() && m.length_m > 0.0) {
+            anyhow::bail!("marker {i}: length {} m must be positive", m.length_m);
+        }
+        if m.border_bits == 0 || m.border_bits > 16 {
+            anyhow::bail!("marker {i}: border_bits {} must be 1..=16", m.border_bits);
+        }
+        if !m.quiet_cells.is_finite() || m.quiet_cells < 0.0 {
+            anyhow::bail!("marker {i}: quiet_cells {} must be ≥ 0", m.quiet_cells);
+        }
+        if m.rvec.iter().chain(m.tvec.iter()).any(|v| !v.is_finite()) {
+            anyhow::bail!("marker {i}: pose is not finite");
+        }
+    }
+    let e = &spec.effects;
+    for (name, v) in [
+        ("blur_sigma", e.blur_sigma),
+        ("noise_sigma", e.noise_sigma),
+        ("light_strength", e.light_strength),
+        ("vignette", e.vignette),
+    ] {
+        if !v.is_finite() || v < 0.0 {
+            anyhow::bail!("effects.{name} = {v} must be finite and ≥ 0");
+        }
+    }
+    if e.blur_sigma > 50.0 {
+        anyhow::bail!("effects.blur_sigma = {} is too large (≤ 50)", e.blur_sigma);
+    }
+    if e.supersample == 0 || e.supersample > 16 {
+        anyhow::bail!("effects.supersample = {} must be 1..=16", e.supersample);
+    }
+    Ok(())
+}
+
+/// SplitMix64: a tiny, fast, well-mixed PRNG whose stream is fixed forever (unlike `rand`'s,
+/// which may change between versions), so a seed names the same scene in every build.
+#[derive(Clone, Debug)]
+pub struct Rng(u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    pub fn f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+    /// Uniform in [lo, hi).
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.f64()
+    }
+    /// Uniform integer in [0, n) (n > 0; returns 0 for n == 0).
+    pub fn below(&mut self, n: usize) -> usize {
+        if n == 0 {
+            return 0;
+        }
+        ((self.next_u64() as u128 * n as u128) >> 64) as usize
+    }
+    /// Standard normal (Box–Muller).
+    pub fn normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.f64();
+        let u2 = self.f64();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+    /// A seed for a sub-stream (scene k of a run, the noise of a scene, ...).
+    pub fn derive(seed: u64, k: u64) -> u64 {
+        Rng::new(seed ^ k.wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64()
+    }
+}
