@@ -96,16 +96,22 @@ pub fn random_scene(rng_seed: u64, opts: &RandomSceneOptions) -> SceneSpec {
         ids.swap(i, rng.below(i + 1));
     }
     let mut placed_quads: Vec<[[f64; 2]; 4]> = Vec::new();
-    for &id in ids.iter().take(opts.markers) {
-        for _ in 0..400 {
-            if let Some((m, quad)) = try_place(&mut rng, opts, &cam, id) {
-                if placed_quads
-                    .iter()
-                    .all(|q| separated(q, &quad, opts.gap_px))
-                {
-                    placed_quads.push(quad);
-                    spec.markers.push(m);
-                    break;
+    let (lo, hi) = (opts.min_px.max(1.0), opts.max_px.max(opts.min_px.max(1.0)));
+    'markers: for &id in ids.iter().take(opts.markers) {
+        // Keep a drawn size for many pose tries before drawing another: redrawing the size on
+        // every failure would bias the scene towards small markers (large ones fail more often).
+        for _ in 0..20 {
+            let target = rng.range(lo.ln(), hi.ln()).exp();
+            for _ in 0..20 {
+                if let Some((m, quad)) = try_place(&mut rng, opts, &cam, id, target) {
+                    if placed_quads
+                        .iter()
+                        .all(|q| separated(q, &quad, opts.gap_px))
+                    {
+                        placed_quads.push(quad);
+                        spec.markers.push(m);
+                        continue 'markers;
+                    }
                 }
             }
         }
@@ -119,9 +125,9 @@ fn try_place(
     o: &RandomSceneOptions,
     cam: &SynthCamera,
     id: u32,
+    target: f64,
 ) -> Option<(MarkerPlacement, [[f64; 2]; 4])> {
     let (lo, hi) = (o.min_px.max(1.0), o.max_px.max(o.min_px.max(1.0)));
-    let target = (rng.range(lo.ln(), hi.ln())).exp();
     let f = (cam.fx + cam.fy) / 2.0;
     let (z, mut length) = match o.length_range_m {
         Some((a, b)) => {
@@ -136,8 +142,22 @@ fn try_place(
     if z < o.min_dist_m * 0.999 || z > o.max_dist_m * 1.001 {
         return None;
     }
-    let u = rng.range(0.0, o.width as f64 - 1.0);
-    let v = rng.range(0.0, o.height as f64 - 1.0);
+    // Centre drawn where a frontal sheet of this size would fit (tilt and rotation may still
+    // push it out; that attempt is then rejected below).
+    let n = o.dictionary.marker_size;
+    let cells = n as f64 + 2.0 * o.border_bits.max(1) as f64;
+    let r = target / 2.0 * (cells + 2.0 * o.quiet_cells.max(0.0)) / cells + o.margin_px;
+    let span = |len: usize| {
+        let hi = len as f64 - 1.0 - r;
+        if hi > r {
+            (r, hi)
+        } else {
+            (0.0, len as f64 - 1.0)
+        }
+    };
+    let ((u0, u1), (v0, v1)) = (span(o.width), span(o.height));
+    let u = rng.range(u0, u1);
+    let v = rng.range(v0, v1);
     let ray = cam.pixel_ray(u, v)?;
     let ray = Vector3::from(ray);
     let t = ray * z;
@@ -145,8 +165,6 @@ fn try_place(
     let psi = rng.range(0.0, std::f64::consts::TAU);
     let phi = rng.range(0.0, std::f64::consts::TAU);
     let rot = oriented(&ray, tilt, psi, phi);
-
-    let n = o.dictionary.marker_size;
     let mut m = MarkerPlacement::from_rotation(id, length, &rot, [t.x, t.y, t.z]);
     m.border_bits = o.border_bits.max(1);
     m.quiet_cells = o.quiet_cells.max(0.0);
