@@ -6,3 +6,4 @@
 pub mod dictionary;
 pub mod image;
 pub mod render;
+pub mod synth;

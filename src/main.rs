@@ -27,6 +27,8 @@ enum Command {
     Sheet(cli::sheet::Args),
     /// Generate a custom dictionary maximising the minimum Hamming distance (JSON).
     Dictionary(cli::dictionary::Args),
+    /// Render synthetic marker scenes with exact ground truth (tests, evaluation, demos).
+    Synth(cli::synth::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -37,6 +39,7 @@ fn main() -> std::process::ExitCode {
         Command::Charuco(a) => cli::charuco::run(a),
         Command::Sheet(a) => cli::sheet::run(a),
         Command::Dictionary(a) => cli::dictionary::run(a),
+        Command::Synth(args) => cli::synth::run(args),
     };
     match result {
         Ok(code) => code,

@@ -5,3 +5,4 @@ pub mod dictionaries;
 pub mod dictionary;
 pub mod marker;
 pub mod sheet;
+pub mod synth;
