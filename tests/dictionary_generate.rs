@@ -20,13 +20,20 @@ fn opts(n: usize, k: usize, seed: u64) -> GenerateOptions {
 /// quarter turn maps (r, c) to (c, n-1-r); any consistent direction gives the same distances.
 fn brute_min_distance(codes: &[u64], n: usize) -> u32 {
     let grid = |code: u64| -> Vec<Vec<bool>> {
-        (0..n).map(|r| (0..n).map(|c| (code >> (r * n + c)) & 1 == 1).collect()).collect()
+        (0..n)
+            .map(|r| (0..n).map(|c| (code >> (r * n + c)) & 1 == 1).collect())
+            .collect()
     };
     let rot = |g: &Vec<Vec<bool>>| -> Vec<Vec<bool>> {
-        (0..n).map(|r| (0..n).map(|c| g[n - 1 - c][r]).collect()).collect()
+        (0..n)
+            .map(|r| (0..n).map(|c| g[n - 1 - c][r]).collect())
+            .collect()
     };
     let dist = |a: &Vec<Vec<bool>>, b: &Vec<Vec<bool>>| -> u32 {
-        (0..n).flat_map(|r| (0..n).map(move |c| (r, c))).filter(|&(r, c)| a[r][c] != b[r][c]).count() as u32
+        (0..n)
+            .flat_map(|r| (0..n).map(move |c| (r, c)))
+            .filter(|&(r, c)| a[r][c] != b[r][c])
+            .count() as u32
     };
     let mut best = u32::MAX;
     for (i, &a) in codes.iter().enumerate() {
@@ -77,7 +84,9 @@ fn small_custom_4x4_beats_dict_4x4_50() {
     let c = brute_min_distance(&custom.codes, 4);
     let o = brute_min_distance(&opencv.codes, 4);
     let o8 = brute_min_distance(&opencv.codes[..8], 4);
-    eprintln!("min distance: custom 4x4 (8 markers, seed 1) = {c}; DICT_4X4_50 = {o}; its first 8 = {o8}");
+    eprintln!(
+        "min distance: custom 4x4 (8 markers, seed 1) = {c}; DICT_4X4_50 = {o}; its first 8 = {o8}"
+    );
     assert!(c > o, "custom {c} vs DICT_4X4_50 {o}");
     assert!(c >= o8, "custom {c} vs first 8 of DICT_4X4_50 {o8}");
 }
@@ -90,40 +99,112 @@ fn generated_file_loads_and_every_dict_command_accepts_it() {
     let exe = env!("CARGO_BIN_EXE_markerloc");
     let p = path.to_str().unwrap();
     let o = std::process::Command::new(exe)
-        .args(["dictionary", "--marker-size", "4", "--count", "12", "--seed", "9", "--max-iterations", "2000", "-o", p])
+        .args([
+            "dictionary",
+            "--marker-size",
+            "4",
+            "--count",
+            "12",
+            "--seed",
+            "9",
+            "--max-iterations",
+            "2000",
+            "-o",
+            p,
+        ])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let line: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    for k in ["marker_size", "count", "min_distance", "max_correction_bits", "seed"] {
+    for k in [
+        "marker_size",
+        "count",
+        "min_distance",
+        "max_correction_bits",
+        "seed",
+    ] {
         assert!(line.get(k).is_some(), "summary lacks {k}: {line}");
     }
     let loaded = Dictionary::load(&path).unwrap();
     let resolved = Dictionary::resolve(p).unwrap();
     assert_eq!(loaded.codes, resolved.codes);
     assert_eq!(loaded.len(), 12);
-    assert_eq!(line["min_distance"].as_u64().unwrap() as u32, brute_min_distance(&loaded.codes, 4));
-    assert_eq!(loaded.max_correction_bits as u64, line["max_correction_bits"].as_u64().unwrap());
+    assert_eq!(
+        line["min_distance"].as_u64().unwrap() as u32,
+        brute_min_distance(&loaded.codes, 4)
+    );
+    assert_eq!(
+        loaded.max_correction_bits as u64,
+        line["max_correction_bits"].as_u64().unwrap()
+    );
     let out = |name: &str| dir.join(name).to_str().unwrap().to_string();
     let cmds: Vec<Vec<String>> = vec![
-        vec!["marker", "--dict", p, "--id", "11", "--size", "60", "-o", &out("m.png")],
         vec![
-            "charuco", "--dict", p, "--squares", "4x5", "--square-length", "1", "--marker-length", "0.7", "--size",
-            "200x250", "-o", &out("b.png"),
+            "marker",
+            "--dict",
+            p,
+            "--id",
+            "11",
+            "--size",
+            "60",
+            "-o",
+            &out("m.png"),
         ],
-        vec!["sheet", "--dict", p, "--ids", "0-11", "--marker-mm", "30", "-o", &out("s.pdf")],
+        vec![
+            "charuco",
+            "--dict",
+            p,
+            "--squares",
+            "4x5",
+            "--square-length",
+            "1",
+            "--marker-length",
+            "0.7",
+            "--size",
+            "200x250",
+            "-o",
+            &out("b.png"),
+        ],
+        vec![
+            "sheet",
+            "--dict",
+            p,
+            "--ids",
+            "0-11",
+            "--marker-mm",
+            "30",
+            "-o",
+            &out("s.pdf"),
+        ],
     ]
     .into_iter()
     .map(|v| v.into_iter().map(String::from).collect())
     .collect();
     for c in cmds {
         let o = std::process::Command::new(exe).args(&c).output().unwrap();
-        assert!(o.status.success(), "{c:?}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "{c:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
     }
     let img = markerloc::image::io::load_gray(&dir.join("m.png")).unwrap();
-    assert_eq!(img, markerloc::render::marker::render_marker(&loaded, 11, 60, 1).unwrap());
+    assert_eq!(
+        img,
+        markerloc::render::marker::render_marker(&loaded, 11, 60, 1).unwrap()
+    );
     let o = std::process::Command::new(exe)
-        .args(["marker", "--dict", p, "--id", "12", "--size", "60", "-o", &out("x.png")])
+        .args([
+            "marker",
+            "--dict",
+            p,
+            "--id",
+            "12",
+            "--size",
+            "60",
+            "-o",
+            &out("x.png"),
+        ])
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&o.stderr).contains("valid ids: 0..=11"));

@@ -83,8 +83,17 @@ fn reference_boards_match_opencv_pixels_and_ids() {
         let reference = load_gray(&dir.join(e["file"].as_str().unwrap())).unwrap();
         let lay = board.layout(w, h, margin, bb).unwrap();
         let ours = lay.render();
-        assert_eq!((ours.width(), ours.height()), (reference.width(), reference.height()), "{call}");
-        let same = ours.data().iter().zip(reference.data()).filter(|(a, b)| a == b).count();
+        assert_eq!(
+            (ours.width(), ours.height()),
+            (reference.width(), reference.height()),
+            "{call}"
+        );
+        let same = ours
+            .data()
+            .iter()
+            .zip(reference.data())
+            .filter(|(a, b)| a == b)
+            .count();
         let frac = same as f64 / ours.data().len() as f64;
         eprintln!("{call}: {:.4}% of pixels equal", 100.0 * frac);
         assert!(frac >= 0.995, "{call}: only {:.3}% equal", 100.0 * frac);
@@ -97,7 +106,11 @@ fn reference_boards_match_opencv_pixels_and_ids() {
             .collect();
         assert_eq!(board.marker_ids(), want_ids, "{call}");
         for (k, &id) in want_ids.iter().enumerate() {
-            assert_eq!(decode_at(&reference, &lay, k, &dict), Some((id, 0)), "{call}: marker {k}");
+            assert_eq!(
+                decode_at(&reference, &lay, k, &dict),
+                Some((id, 0)),
+                "{call}: marker {k}"
+            );
         }
         checked += 1;
     }
@@ -129,7 +142,12 @@ fn geometry_and_legacy_pattern_match_opencv() {
     for e in fx["geometry"].as_array().unwrap() {
         let b = board_from(e);
         let what = format!("{}x{} legacy={}", b.cols, b.rows, b.legacy);
-        let ids: Vec<u32> = e["ids"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as u32).collect();
+        let ids: Vec<u32> = e["ids"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap() as u32)
+            .collect();
         assert_eq!(b.marker_ids(), ids, "{what}");
         let obj = e["obj_points"].as_array().unwrap();
         assert_eq!(obj.len(), ids.len());
@@ -147,8 +165,16 @@ fn geometry_and_legacy_pattern_match_opencv() {
         let ours = b.chessboard_corners();
         assert_eq!(ours.len(), cc.len(), "{what}");
         for (i, p) in cc.iter().enumerate() {
-            assert_eq!(ours[i][0] as f32, p[0].as_f64().unwrap() as f32, "{what}: corner {i}");
-            assert_eq!(ours[i][1] as f32, p[1].as_f64().unwrap() as f32, "{what}: corner {i}");
+            assert_eq!(
+                ours[i][0] as f32,
+                p[0].as_f64().unwrap() as f32,
+                "{what}: corner {i}"
+            );
+            assert_eq!(
+                ours[i][1] as f32,
+                p[1].as_f64().unwrap() as f32,
+                "{what}: corner {i}"
+            );
         }
         if b.legacy && b.rows % 2 == 0 {
             legacy_even_seen = true;
@@ -177,9 +203,17 @@ fn random_boards_are_pixel_identical_to_opencv() {
     for e in images {
         let b = board_from(e);
         let size = e["size"].as_array().unwrap();
-        let (w, h) = (size[0].as_u64().unwrap() as usize, size[1].as_u64().unwrap() as usize);
+        let (w, h) = (
+            size[0].as_u64().unwrap() as usize,
+            size[1].as_u64().unwrap() as usize,
+        );
         let img = b
-            .render(w, h, e["margin"].as_u64().unwrap() as usize, e["border_bits"].as_u64().unwrap() as usize)
+            .render(
+                w,
+                h,
+                e["margin"].as_u64().unwrap() as usize,
+                e["border_bits"].as_u64().unwrap() as usize,
+            )
             .unwrap();
         let black = img.data().iter().filter(|&&v| v == 0).count() as u64;
         assert_eq!(black, e["black"].as_u64().unwrap(), "{e}");
@@ -196,7 +230,15 @@ fn cli_writes_png_and_svg_and_rejects_bad_input() {
     std::fs::create_dir_all(&dir).unwrap();
     let run = |extra: &[&str], out: &Path| {
         std::process::Command::new(exe)
-            .args(["charuco", "--dict", "DICT_4X4_50", "--square-length", "0.04", "--marker-length", "0.02"])
+            .args([
+                "charuco",
+                "--dict",
+                "DICT_4X4_50",
+                "--square-length",
+                "0.04",
+                "--marker-length",
+                "0.02",
+            ])
             .args(extra)
             .arg("-o")
             .arg(out)
@@ -204,12 +246,26 @@ fn cli_writes_png_and_svg_and_rejects_bad_input() {
             .unwrap()
     };
     let png = dir.join("b.png");
-    let o = run(&["--squares", "5x7", "--size", "300x400", "--margin", "10"], &png);
+    let o = run(
+        &["--squares", "5x7", "--size", "300x400", "--margin", "10"],
+        &png,
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let line: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(line["markers"], 17);
-    let board = CharucoBoard::new(5, 7, 0.04, 0.02, Dictionary::predefined("DICT_4X4_50").unwrap(), false).unwrap();
-    assert_eq!(load_gray(&png).unwrap(), board.render(300, 400, 10, 1).unwrap());
+    let board = CharucoBoard::new(
+        5,
+        7,
+        0.04,
+        0.02,
+        Dictionary::predefined("DICT_4X4_50").unwrap(),
+        false,
+    )
+    .unwrap();
+    assert_eq!(
+        load_gray(&png).unwrap(),
+        board.render(300, 400, 10, 1).unwrap()
+    );
     let svg = dir.join("b.svg");
     let o = run(&["--squares", "5x7", "--size", "300x400"], &svg);
     assert!(o.status.success());
@@ -219,7 +275,10 @@ fn cli_writes_png_and_svg_and_rejects_bad_input() {
     for (args, want) in [
         (vec!["--squares", "5by7", "--size", "300x400"], "--squares"),
         (vec!["--squares", "5x7", "--size", "300"], "--size"),
-        (vec!["--squares", "11x11", "--size", "300x400"], "needs 60 markers"),
+        (
+            vec!["--squares", "11x11", "--size", "300x400"],
+            "needs 60 markers",
+        ),
         (vec!["--squares", "5x7", "--size", "20x30"], "too small"),
     ] {
         let o = run(&args, &png);
@@ -227,7 +286,10 @@ fn cli_writes_png_and_svg_and_rejects_bad_input() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(want), "{args:?}: {err}");
     }
-    let o = run(&["--squares", "5x7", "--size", "300x400"], &dir.join("b.bmp"));
+    let o = run(
+        &["--squares", "5x7", "--size", "300x400"],
+        &dir.join("b.bmp"),
+    );
     assert!(String::from_utf8_lossy(&o.stderr).contains("unsupported output extension .bmp"));
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -19,10 +19,18 @@ fn parse_call(call: &str) -> (String, usize, usize, usize) {
     let inner = &call[call.find('(').unwrap() + 1..call.rfind(')').unwrap()];
     let parts: Vec<&str> = inner.split(',').map(str::trim).collect();
     let border = parts[3].trim_start_matches("borderBits=").parse().unwrap();
-    (parts[0].to_string(), parts[1].parse().unwrap(), parts[2].parse().unwrap(), border)
+    (
+        parts[0].to_string(),
+        parts[1].parse().unwrap(),
+        parts[2].parse().unwrap(),
+        border,
+    )
 }
 
-fn reference_markers() -> Option<Vec<(PathBuf, String, usize, usize, usize)>> {
+/// (file, dictionary, id, px, border bits) of each reference marker.
+type RefMarker = (PathBuf, String, usize, usize, usize);
+
+fn reference_markers() -> Option<Vec<RefMarker>> {
     let dir = shared()?.join("reference/opencv-images");
     let index: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("index.json")).unwrap()).unwrap();
@@ -31,7 +39,12 @@ fn reference_markers() -> Option<Vec<(PathBuf, String, usize, usize, usize)>> {
             .as_array()
             .unwrap()
             .iter()
-            .filter(|e| e["call"].as_str().unwrap().starts_with("generateImageMarker"))
+            .filter(|e| {
+                e["call"]
+                    .as_str()
+                    .unwrap()
+                    .starts_with("generateImageMarker")
+            })
             .map(|e| {
                 let (d, id, px, b) = parse_call(e["call"].as_str().unwrap());
                 (dir.join(e["file"].as_str().unwrap()), d, id, px, b)
@@ -55,7 +68,10 @@ fn png_markers_are_opencv_pixels() {
         assert_eq!(ours, want, "{}", file.display());
         uneven |= px % (dict.marker_size + 2 * b) != 0;
     }
-    assert!(uneven, "the references include a size that is not a multiple of the cell count");
+    assert!(
+        uneven,
+        "the references include a size that is not a multiple of the cell count"
+    );
 }
 
 /// Parse `<rect x= y= width= height= fill="#000">` lines of our SVG.
@@ -83,7 +99,9 @@ fn svg_cells_equal_opencv_image_cells() {
         let cells = MarkerCells::new(&dict, id, b).unwrap();
         let svg = marker_svg(&cells, "50mm", &dict.name);
         let side = cells.side;
-        assert!(svg.contains(&format!("width=\"50mm\" height=\"50mm\" viewBox=\"0 0 {side} {side}\"")));
+        assert!(svg.contains(&format!(
+            "width=\"50mm\" height=\"50mm\" viewBox=\"0 0 {side} {side}\""
+        )));
         let mut black = vec![false; side * side];
         for [x, y, w, h] in black_rects(&svg) {
             assert_eq!(h, 1.0);
@@ -97,7 +115,12 @@ fn svg_cells_equal_opencv_image_cells() {
             for c in 0..side {
                 let x = ((c as f64 + 0.5) * px as f64 / side as f64) as usize;
                 let y = ((r as f64 + 0.5) * px as f64 / side as f64) as usize;
-                assert_eq!(black[r * side + c], img.at(x, y) == 0, "{} cell ({r},{c})", file.display());
+                assert_eq!(
+                    black[r * side + c],
+                    img.at(x, y) == 0,
+                    "{} cell ({r},{c})",
+                    file.display()
+                );
             }
         }
     }
@@ -124,15 +147,44 @@ fn cli_formats_and_errors() {
     let exe = env!("CARGO_BIN_EXE_markerloc");
     let dir = std::env::temp_dir().join(format!("markerloc-marker-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let run = |args: &[&str]| std::process::Command::new(exe).arg("marker").args(args).output().unwrap();
+    let run = |args: &[&str]| {
+        std::process::Command::new(exe)
+            .arg("marker")
+            .args(args)
+            .output()
+            .unwrap()
+    };
     let dict = Dictionary::predefined("DICT_4X4_50").unwrap();
     let png = dir.join("m.png");
-    let o = run(&["--dict", "4x4_50", "--id", "7", "--size", "120", "-o", png.to_str().unwrap()]);
+    let o = run(&[
+        "--dict",
+        "4x4_50",
+        "--id",
+        "7",
+        "--size",
+        "120",
+        "-o",
+        png.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(load_gray(&png).unwrap(), render_marker(&dict, 7, 120, 1).unwrap());
+    assert_eq!(
+        load_gray(&png).unwrap(),
+        render_marker(&dict, 7, 120, 1).unwrap()
+    );
     // JPEG at quality 95 of a binary image stays within a few grey levels at cell centres.
     let jpg = dir.join("m.jpg");
-    assert!(run(&["--dict", "4x4_50", "--id", "7", "--size", "120", "-o", jpg.to_str().unwrap()]).status.success());
+    assert!(run(&[
+        "--dict",
+        "4x4_50",
+        "--id",
+        "7",
+        "--size",
+        "120",
+        "-o",
+        jpg.to_str().unwrap()
+    ])
+    .status
+    .success());
     let j = load_gray(&jpg).unwrap();
     let exact = render_marker(&dict, 7, 120, 1).unwrap();
     for c in 0..6 {
@@ -142,22 +194,59 @@ fn cli_formats_and_errors() {
         }
     }
     let svg = dir.join("m.svg");
-    assert!(run(&["--dict", "4x4_50", "--id", "7", "--size-mm", "50", "-o", svg.to_str().unwrap()]).status.success());
-    assert!(std::fs::read_to_string(&svg).unwrap().contains("width=\"50mm\""));
+    assert!(run(&[
+        "--dict",
+        "4x4_50",
+        "--id",
+        "7",
+        "--size-mm",
+        "50",
+        "-o",
+        svg.to_str().unwrap()
+    ])
+    .status
+    .success());
+    assert!(std::fs::read_to_string(&svg)
+        .unwrap()
+        .contains("width=\"50mm\""));
     for (args, want) in [
-        (vec!["--dict", "4x4_50", "--id", "50", "--size", "100"], "valid ids: 0..=49"),
-        (vec!["--dict", "4x4_50", "--id", "1", "--size", "5"], "at least 6 px"),
-        (vec!["--dict", "9x9_1", "--id", "1", "--size", "100"], "unknown dictionary"),
-        (vec!["--dict", "4x4_50", "--id", "1"], "--size PX is required"),
+        (
+            vec!["--dict", "4x4_50", "--id", "50", "--size", "100"],
+            "valid ids: 0..=49",
+        ),
+        (
+            vec!["--dict", "4x4_50", "--id", "1", "--size", "5"],
+            "at least 6 px",
+        ),
+        (
+            vec!["--dict", "9x9_1", "--id", "1", "--size", "100"],
+            "unknown dictionary",
+        ),
+        (
+            vec!["--dict", "4x4_50", "--id", "1"],
+            "--size PX is required",
+        ),
     ] {
         let o = run(&[args.as_slice(), &["-o", png.to_str().unwrap()]].concat());
         assert!(!o.status.success());
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(want), "{args:?}: {err}");
     }
-    let o = run(&["--dict", "4x4_50", "--id", "1", "--size", "100", "-o", dir.join("m.gif").to_str().unwrap()]);
+    let o = run(&[
+        "--dict",
+        "4x4_50",
+        "--id",
+        "1",
+        "--size",
+        "100",
+        "-o",
+        dir.join("m.gif").to_str().unwrap(),
+    ]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("unsupported output extension .gif"));
-    let help = std::process::Command::new(exe).args(["marker", "--help"]).output().unwrap();
+    let help = std::process::Command::new(exe)
+        .args(["marker", "--help"])
+        .output()
+        .unwrap();
     assert!(String::from_utf8_lossy(&help.stdout).contains("Examples:"));
     let _ = std::fs::remove_dir_all(&dir);
 }

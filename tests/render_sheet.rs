@@ -22,11 +22,21 @@ fn layout(ids: std::ops::Range<usize>, mm: f64, paper: &str) -> SheetLayout {
 
 fn attr(line: &str, k: &str) -> f64 {
     let s = &line[line.find(&format!(" {k}=\"")).unwrap() + k.len() + 3..];
-    s[..s.find('"').unwrap()].trim_end_matches("mm").parse().unwrap()
+    s[..s.find('"').unwrap()]
+        .trim_end_matches("mm")
+        .parse()
+        .unwrap()
 }
 
 /// Sample a rendered page at the centres of marker data cells and identify it.
-fn decode(img: &GrayImage, x_mm: f64, y_mm: f64, marker_mm: f64, dpi: f64, dict: &Dictionary) -> Option<(u32, u8)> {
+fn decode(
+    img: &GrayImage,
+    x_mm: f64,
+    y_mm: f64,
+    marker_mm: f64,
+    dpi: f64,
+    dict: &Dictionary,
+) -> Option<(u32, u8)> {
     let n = dict.marker_size;
     let cell = marker_mm / (n + 2) as f64;
     let mut code = 0u64;
@@ -49,21 +59,43 @@ fn svg_is_in_mm_and_markers_measure_exactly() {
     let mut seen = 0;
     for p in 0..lay.pages.len() {
         let svg = lay.page_svg(p);
-        assert!(svg.contains("width=\"210mm\" height=\"297mm\" viewBox=\"0 0 210 297\""), "{svg}");
+        assert!(
+            svg.contains("width=\"210mm\" height=\"297mm\" viewBox=\"0 0 210 297\""),
+            "{svg}"
+        );
         let lines: Vec<&str> = svg.lines().collect();
         for m in &lay.pages[p] {
             let id = m.cells.id;
-            let start = lines.iter().position(|l| *l == format!("<g id=\"marker-{id}\">")).unwrap();
+            let start = lines
+                .iter()
+                .position(|l| *l == format!("<g id=\"marker-{id}\">"))
+                .unwrap();
             let end = start + lines[start..].iter().position(|l| *l == "</g>").unwrap();
             let rects: Vec<[f64; 4]> = lines[start + 1..end]
                 .iter()
-                .map(|l| [attr(l, "x"), attr(l, "y"), attr(l, "width"), attr(l, "height")])
+                .map(|l| {
+                    [
+                        attr(l, "x"),
+                        attr(l, "y"),
+                        attr(l, "width"),
+                        attr(l, "height"),
+                    ]
+                })
                 .collect();
             let x0 = rects.iter().map(|r| r[0]).fold(f64::INFINITY, f64::min);
             let y0 = rects.iter().map(|r| r[1]).fold(f64::INFINITY, f64::min);
-            let x1 = rects.iter().map(|r| r[0] + r[2]).fold(f64::NEG_INFINITY, f64::max);
-            let y1 = rects.iter().map(|r| r[1] + r[3]).fold(f64::NEG_INFINITY, f64::max);
-            assert!((x1 - x0 - 50.0).abs() < 2e-6 && (y1 - y0 - 50.0).abs() < 2e-6, "marker {id}: {x0} {y0} {x1} {y1}");
+            let x1 = rects
+                .iter()
+                .map(|r| r[0] + r[2])
+                .fold(f64::NEG_INFINITY, f64::max);
+            let y1 = rects
+                .iter()
+                .map(|r| r[1] + r[3])
+                .fold(f64::NEG_INFINITY, f64::max);
+            assert!(
+                (x1 - x0 - 50.0).abs() < 2e-6 && (y1 - y0 - 50.0).abs() < 2e-6,
+                "marker {id}: {x0} {y0} {x1} {y1}"
+            );
             assert!((x0 - m.x_mm).abs() < 1e-6 && (y0 - m.y_mm).abs() < 1e-6);
             assert!(x0 >= 10.0 && y0 >= 10.0 && x1 <= 200.0 + 1e-6 && y1 <= 287.0 + 1e-6);
             // Cells from the rects equal the dictionary's bits (1 = white).
@@ -73,14 +105,18 @@ fn svg_is_in_mm_and_markers_measure_exactly() {
                 let row = ((r[1] - y0) / cell).round() as usize;
                 let c0 = ((r[0] - x0) / cell).round() as usize;
                 let len = (r[2] / cell).round() as usize;
-                for c in c0..c0 + len {
-                    black[row][c] = true;
+                for b in &mut black[row][c0..c0 + len] {
+                    *b = true;
                 }
             }
             let bits = dict.bits(id).unwrap();
             for r in 0..4 {
                 for c in 0..4 {
-                    assert_eq!(black[r + 1][c + 1], !bits[r * 4 + c], "marker {id} cell {r},{c}");
+                    assert_eq!(
+                        black[r + 1][c + 1],
+                        !bits[r * 4 + c],
+                        "marker {id} cell {r},{c}"
+                    );
                 }
             }
             assert!(svg.contains(&format!(">DICT_4X4_50 id {id} (50 mm)</text>")));
@@ -107,7 +143,11 @@ fn pdf_pages(pdf: &str) -> Vec<(String, Vec<[f64; 4]>)> {
             .lines()
             .filter(|l| l.ends_with(" re f"))
             .map(|l| {
-                let v: Vec<f64> = l.split_whitespace().take(4).map(|t| t.parse().unwrap()).collect();
+                let v: Vec<f64> = l
+                    .split_whitespace()
+                    .take(4)
+                    .map(|t| t.parse().unwrap())
+                    .collect();
                 [v[0], v[1], v[2], v[3]]
             })
             .collect();
@@ -134,14 +174,29 @@ fn pdf_has_a4_pages_exact_rectangles_and_decodes_after_rendering() {
             let side = 60.0 * PT_PER_MM;
             let inside: Vec<&[f64; 4]> = rects
                 .iter()
-                .filter(|r| r[0] >= x0 - 0.01 && r[0] + r[2] <= x0 + side + 0.01 && r[1] >= y1 - side - 0.01 && r[1] + r[3] <= y1 + 0.01)
+                .filter(|r| {
+                    r[0] >= x0 - 0.01
+                        && r[0] + r[2] <= x0 + side + 0.01
+                        && r[1] >= y1 - side - 0.01
+                        && r[1] + r[3] <= y1 + 0.01
+                })
                 .collect();
             assert!(!inside.is_empty());
             let bx0 = inside.iter().map(|r| r[0]).fold(f64::INFINITY, f64::min);
-            let bx1 = inside.iter().map(|r| r[0] + r[2]).fold(f64::NEG_INFINITY, f64::max);
+            let bx1 = inside
+                .iter()
+                .map(|r| r[0] + r[2])
+                .fold(f64::NEG_INFINITY, f64::max);
             let by0 = inside.iter().map(|r| r[1]).fold(f64::INFINITY, f64::min);
-            let by1 = inside.iter().map(|r| r[1] + r[3]).fold(f64::NEG_INFINITY, f64::max);
-            assert!((bx1 - bx0 - side).abs() < 1e-3 && (by1 - by0 - side).abs() < 1e-3, "marker {}", m.cells.id);
+            let by1 = inside
+                .iter()
+                .map(|r| r[1] + r[3])
+                .fold(f64::NEG_INFINITY, f64::max);
+            assert!(
+                (bx1 - bx0 - side).abs() < 1e-3 && (by1 - by0 - side).abs() < 1e-3,
+                "marker {}",
+                m.cells.id
+            );
             assert!(bx0 >= 0.0 && by0 >= 0.0 && bx1 <= w_pt && by1 <= h_pt);
         }
     }
@@ -149,7 +204,10 @@ fn pdf_has_a4_pages_exact_rectangles_and_decodes_after_rendering() {
     assert!(text.contains("(DICT_4X4_50 id 7 \\(60 mm\\)) Tj"));
 
     // Render with poppler and decode every marker where the layout put it.
-    let ok = std::process::Command::new("pdftoppm").arg("-v").output().is_ok();
+    let ok = std::process::Command::new("pdftoppm")
+        .arg("-v")
+        .output()
+        .is_ok();
     if !ok {
         eprintln!("skipped rendering: pdftoppm (poppler-utils) not installed");
         return;
@@ -161,7 +219,16 @@ fn pdf_has_a4_pages_exact_rectangles_and_decodes_after_rendering() {
     for p in 0..2 {
         let prefix = dir.join(format!("page{p}"));
         let st = std::process::Command::new("pdftoppm")
-            .args(["-r", "100", "-gray", "-singlefile", "-f", &(p + 1).to_string(), "-l", &(p + 1).to_string()])
+            .args([
+                "-r",
+                "100",
+                "-gray",
+                "-singlefile",
+                "-f",
+                &(p + 1).to_string(),
+                "-l",
+                &(p + 1).to_string(),
+            ])
             .arg(&pdf)
             .arg(&prefix)
             .status()
@@ -172,7 +239,12 @@ fn pdf_has_a4_pages_exact_rectangles_and_decodes_after_rendering() {
         assert_eq!((img.width(), img.height()), (827, 1170));
         for m in &lay.pages[p] {
             let got = decode(&img, m.x_mm, m.y_mm, 60.0, 100.0, &lay.spec.dict);
-            assert_eq!(got, Some((m.cells.id as u32, 0)), "page {p} marker {}", m.cells.id);
+            assert_eq!(
+                got,
+                Some((m.cells.id as u32, 0)),
+                "page {p} marker {}",
+                m.cells.id
+            );
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
@@ -194,15 +266,23 @@ fn png_markers_have_the_dpi_size_and_decode() {
         assert_eq!(row[x0 - 1], 255);
         let run = row[x0..].iter().take_while(|&&v| v == 0).count();
         assert_eq!(run, want, "marker {}", m.cells.id);
-        let col_run = (y0..img.height()).take_while(|&y| img.at(x0 + 2, y) == 0).count();
+        let col_run = (y0..img.height())
+            .take_while(|&y| img.at(x0 + 2, y) == 0)
+            .count();
         assert_eq!(col_run, want);
-        assert_eq!(decode(&img, m.x_mm, m.y_mm, 40.0, dpi, &lay.spec.dict), Some((m.cells.id as u32, 0)));
+        assert_eq!(
+            decode(&img, m.x_mm, m.y_mm, 40.0, dpi, &lay.spec.dict),
+            Some((m.cells.id as u32, 0))
+        );
     }
     // The label is drawn (black pixels below the marker).
     let m = &lay.pages[0][0];
     let y_label = ((m.y_mm + 40.0 + 1.0) / 25.4 * dpi) as usize;
     let x0 = (m.x_mm / 25.4 * dpi) as usize;
-    let ink = (y_label..y_label + 40).flat_map(|y| (x0..x0 + 300).map(move |x| (x, y))).filter(|&(x, y)| img.at(x, y) == 0).count();
+    let ink = (y_label..y_label + 40)
+        .flat_map(|y| (x0..x0 + 300).map(move |x| (x, y)))
+        .filter(|&(x, y)| img.at(x, y) == 0)
+        .count();
     assert!(ink > 50, "label ink {ink}");
 }
 
@@ -219,7 +299,14 @@ fn cli_numbers_svg_pages_and_reports_errors() {
             .output()
             .unwrap()
     };
-    let o = run(&["--ids", "0-11", "--marker-mm", "60", "-o", out.to_str().unwrap()]);
+    let o = run(&[
+        "--ids",
+        "0-11",
+        "--marker-mm",
+        "60",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(dir.join("s-1.svg").exists() && dir.join("s-2.svg").exists() && !out.exists());
     let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
@@ -227,11 +314,20 @@ fn cli_numbers_svg_pages_and_reports_errors() {
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     assert_eq!(lines.len(), 2);
-    let n: usize = lines.iter().map(|l| l["ids"].as_array().unwrap().len()).sum();
+    let n: usize = lines
+        .iter()
+        .map(|l| l["ids"].as_array().unwrap().len())
+        .sum();
     assert_eq!(n, 12);
     for (args, want) in [
-        (vec!["--ids", "0-60", "--marker-mm", "50"], "valid ids: 0..=49"),
-        (vec!["--ids", "0-3", "--marker-mm", "50", "--paper", "b5"], "bad paper"),
+        (
+            vec!["--ids", "0-60", "--marker-mm", "50"],
+            "valid ids: 0..=49",
+        ),
+        (
+            vec!["--ids", "0-3", "--marker-mm", "50", "--paper", "b5"],
+            "bad paper",
+        ),
         (vec!["--ids", "0-3", "--marker-mm", "300"], "does not fit"),
         (vec!["--ids", "x", "--marker-mm", "50"], "not a number"),
     ] {
@@ -240,7 +336,14 @@ fn cli_numbers_svg_pages_and_reports_errors() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(want), "{args:?}: {err}");
     }
-    let o = run(&["--ids", "0", "--marker-mm", "50", "-o", dir.join("s.jpg").to_str().unwrap()]);
+    let o = run(&[
+        "--ids",
+        "0",
+        "--marker-mm",
+        "50",
+        "-o",
+        dir.join("s.jpg").to_str().unwrap(),
+    ]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("writes .svg, .pdf, .png"));
     let _ = std::fs::remove_dir_all(&dir);
 }

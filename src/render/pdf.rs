@@ -141,13 +141,19 @@ fn escape_text(s: &str) -> String {
 mod tests {
     use super::*;
 
+    /// One char per byte so string offsets are file offsets (the header has 4 binary bytes).
+    fn ascii(b: &[u8]) -> String {
+        b.iter()
+            .map(|&c| if c < 128 { c as char } else { '?' })
+            .collect()
+    }
+
     #[test]
     fn xref_offsets_point_at_objects() {
         let mut p = PageContent::new(595.2756, 841.8898);
         p.rect_mm(10.0, 10.0, 50.0, 50.0);
         p.text_mm(10.0, 70.0, 9.0, "DICT_4X4_50 (7)");
-        let pdf = write_pdf(&[p.clone(), p], "t");
-        let s = String::from_utf8_lossy(&pdf).to_string();
+        let s = ascii(&write_pdf(&[p.clone(), p], "t"));
         let sx: usize = s[s.rfind("startxref\n").unwrap() + 10..]
             .lines()
             .next()
@@ -165,15 +171,15 @@ mod tests {
             );
         }
         assert!(s.contains("(DICT_4X4_50 \\(7\\)) Tj"));
-        // 50 mm = 141.7323 pt; y from the bottom: 841.8898 - 28.3465 - 141.7323.
-        assert!(s.contains("28.3465 671.811 141.7323 141.7323 re f"), "{s}");
+        // 50 mm = 141.7323 pt; y from the bottom: 841.8898 - 28.346457 - 141.732283 = 671.81106.
+        assert!(s.contains("28.3465 671.8111 141.7323 141.7323 re f"), "{s}");
     }
 
     #[test]
     fn stream_length_is_exact() {
         let mut p = PageContent::new(100.0, 100.0);
         p.rect_mm(1.0, 1.0, 1.0, 1.0);
-        let s = String::from_utf8(write_pdf(&[p], "x")).unwrap();
+        let s = ascii(&write_pdf(&[p], "x"));
         let i = s.find("/Length ").unwrap() + 8;
         let len: usize = s[i..]
             .split_whitespace()

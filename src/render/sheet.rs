@@ -407,7 +407,7 @@ mod tests {
         let spec = SheetSpec {
             dict: d(),
             ids: (0..12).collect(),
-            marker_mm: 50.0,
+            marker_mm: 60.0,
             paper: Paper::parse("a4").unwrap(),
             border_bits: 1,
             margin_mm: 10.0,
@@ -417,7 +417,7 @@ mod tests {
         assert!(lay.pages.len() >= 2);
         for p in &lay.pages {
             for m in p {
-                assert!(m.x_mm >= 10.0 && m.x_mm + 50.0 <= 200.0 + 1e-9);
+                assert!(m.x_mm >= 10.0 && m.x_mm + 60.0 <= 200.0 + 1e-9);
                 assert!(lay.baseline_mm(m) <= 287.0 + 1e-9);
             }
         }
