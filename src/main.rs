@@ -20,14 +20,14 @@ enum Command {
     /// List the predefined dictionaries (OpenCV's names) with their sizes.
     Dictionaries,
     /// Render synthetic marker scenes with exact ground truth (tests, evaluation, demos).
-    Synth(cli::synth::Args),
+    Synth(Box<cli::synth::Args>),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Dictionaries => cli::dictionaries::run(),
-        Command::Synth(args) => cli::synth::run(args),
+        Command::Synth(args) => cli::synth::run(*args),
     };
     match result {
         Ok(code) => code,

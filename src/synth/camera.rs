@@ -90,7 +90,7 @@ impl SynthCamera {
 
     /// Project a camera-frame point to pixels; `None` if it is not in front of the camera.
     pub fn project(&self, p: [f64; 3]) -> Option<[f64; 2]> {
-        if !(p[2] > 1e-12) {
+        if p[2].is_nan() || p[2] <= 1e-12 {
             return None;
         }
         let (x, y) = (p[0] / p[2], p[1] / p[2]);

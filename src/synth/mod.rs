@@ -31,7 +31,7 @@ pub use truth::{GroundTruth, MarkerTruth};
 
 use crate::dictionary::Dictionary;
 use crate::image::GrayImage;
-use nalgebra::{Matrix3, Rotation3, Vector3};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
 /// Everything needed to render one image.
 #[derive(Clone, Debug)]
@@ -66,12 +66,12 @@ pub struct MarkerPlacement {
 
 impl MarkerPlacement {
     /// A placement from a rotation matrix (marker → camera) and translation.
+    /// `rot` must be a proper rotation (orthonormal, det +1); it is not re-orthogonalised.
     pub fn from_rotation(id: u32, length_m: f64, rot: &Matrix3<f64>, tvec: [f64; 3]) -> Self {
-        let r = Rotation3::from_matrix(rot).scaled_axis();
         Self {
             id,
             length_m,
-            rvec: [r.x, r.y, r.z],
+            rvec: rvec_of(rot),
             tvec,
             border_bits: 1,
             quiet_cells: 1.0,
@@ -106,6 +106,24 @@ impl MarkerPlacement {
         let cells = marker_size as f64 + 2.0 * self.border_bits as f64;
         self.length_m / 2.0 + self.quiet_cells.max(0.0) * self.length_m / cells
     }
+}
+
+/// Rodrigues vector of a rotation matrix, exact also at 180° (where the usual
+/// `(R − Rᵀ)/2 sin θ` formula, and nalgebra's `scaled_axis`, break down): via Shepperd's
+/// quaternion extraction, then θ = 2·atan2(|v|, w).
+pub fn rvec_of(rot: &Matrix3<f64>) -> [f64; 3] {
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*rot));
+    let (mut w, mut v) = (q.w, q.imag());
+    if w < 0.0 {
+        w = -w;
+        v = -v;
+    }
+    let s = v.norm();
+    if s < 1e-300 {
+        return [0.0; 3];
+    }
+    let r = v * (2.0 * s.atan2(w) / s);
+    [r.x, r.y, r.z]
 }
 
 /// Rotation matrix of a Rodrigues vector.
@@ -287,5 +305,42 @@ impl Rng {
     /// A seed for a sub-stream (scene k of a run, the noise of a scene, ...).
     pub fn derive(seed: u64, k: u64) -> u64 {
         Rng::new(seed ^ k.wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rvec_round_trips_including_half_turns() {
+        for r in [
+            [0.0, 0.0, 0.0],
+            [1e-9, 0.0, 0.0],
+            [0.3, -1.2, 0.7],
+            [std::f64::consts::PI, 0.0, 0.0],
+            [0.0, -std::f64::consts::PI, 0.0],
+            [2.0, 1.0, -1.5],
+        ] {
+            let m = rodrigues(r);
+            let back = rodrigues(rvec_of(&m));
+            assert!((back - m).norm() < 1e-14, "{r:?}");
+        }
+        let half = rodrigues([std::f64::consts::PI, 0.0, 0.0]);
+        assert!((half - Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0))).norm() < 1e-15);
+    }
+
+    #[test]
+    fn rng_stream_is_fixed() {
+        // SplitMix64 reference values for seed 0 (Vigna's splitmix64.c).
+        let mut r = Rng::new(0);
+        assert_eq!(r.next_u64(), 0xE220_A839_7B1D_CDAF);
+        assert_eq!(r.next_u64(), 0x6E78_9E6A_A1B9_65F4);
+        let mut r = Rng::new(3);
+        for _ in 0..1000 {
+            let v = r.f64();
+            assert!((0.0..1.0).contains(&v));
+            assert!(r.below(7) < 7);
+        }
     }
 }

@@ -9,7 +9,9 @@
 //!
 //! Sampling: `supersample`² stratified samples per pixel; if they disagree (an edge crosses the
 //! pixel) the pixel is resampled at 4× the density per axis (capped at 16), so edge pixels get
-//! ≥ 256 coverage levels (coverage error ≤ 1/512 of the contrast) while flat pixels stay cheap.
+//! 256 samples whose n-rooks layout resolves an edge of any direction to ≈ 1/256 px, while flat
+//! pixels stay cheap. A cell finer than the base sample spacing could in principle slip between
+//! base samples; cells of real markers (≥ 1.5 px) cannot.
 
 use super::{MarkerPlacement, SceneSpec};
 use crate::image::GrayImage;
@@ -87,7 +89,7 @@ impl Surface {
             return None;
         }
         let s = self.n_dot_t / denom;
-        if !(s > 1e-9) {
+        if s.is_nan() || s <= 1e-9 {
             return None;
         }
         let local = self.rot_t * (d * s - self.t);
@@ -188,7 +190,7 @@ pub(crate) fn rasterise(spec: &SceneSpec, bg: &GrayImage) -> anyhow::Result<Vec<
                 let mut best: Option<(f64, f32)> = None;
                 for s in here.iter() {
                     if let Some((z, g)) = s.hit(&d) {
-                        if best.is_none_or(|(bz, _)| z < bz) {
+                        if best.map_or(true, |(bz, _)| z < bz) {
                             best = Some((z, g));
                         }
                     }
@@ -206,17 +208,24 @@ pub(crate) fn rasterise(spec: &SceneSpec, bg: &GrayImage) -> anyhow::Result<Vec<
     Ok(buf)
 }
 
-/// Mean of `k`² stratified samples over pixel (x, y)'s footprint, and whether they all agreed.
+/// Mean of `k`² samples over pixel (x, y)'s footprint, and whether they all agreed.
+///
+/// The samples form an "n-rooks" stratified pattern: sample (i, j) sits in sub-cell (i, j) at
+/// offset ((j + ½)/k, (i + ½)/k) within it, so all k² samples have distinct x and distinct y.
+/// An axis-aligned edge (the common frontal case) is then resolved to 1/k² px instead of 1/k.
 #[inline]
 fn sample_pixel(x: usize, y: usize, k: usize, shade: &impl Fn(f64, f64) -> f32) -> (f32, bool) {
     let step = 1.0 / k as f64;
-    let (ox, oy) = (x as f64 - 0.5 + step / 2.0, y as f64 - 0.5 + step / 2.0);
+    let sub = step / k as f64;
+    let (ox, oy) = (x as f64 - 0.5, y as f64 - 0.5);
     let mut sum = 0.0f64;
     let mut first: Option<f32> = None;
     let mut uniform = true;
     for j in 0..k {
         for i in 0..k {
-            let g = shade(ox + i as f64 * step, oy + j as f64 * step);
+            let u = ox + i as f64 * step + (j as f64 + 0.5) * sub;
+            let v = oy + j as f64 * step + (i as f64 + 0.5) * sub;
+            let g = shade(u, v);
             match first {
                 None => first = Some(g),
                 Some(f) => uniform &= f == g,
