@@ -17,6 +17,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Detect markers in images: one JSON line per image (id, corners, hamming).
+    Detect(cli::detect::Args),
+    /// Benchmarks (`bench detect`: detection time per image).
+    #[command(subcommand)]
+    Bench(cli::bench::Bench),
     /// List the predefined dictionaries (OpenCV's names) with their sizes.
     Dictionaries,
     /// Draw one marker: PNG/JPEG pixel-identical to OpenCV's generateImageMarker, or SVG.
@@ -28,18 +33,20 @@ enum Command {
     /// Generate a custom dictionary maximising the minimum Hamming distance (JSON).
     Dictionary(cli::dictionary::Args),
     /// Render synthetic marker scenes with exact ground truth (tests, evaluation, demos).
-    Synth(cli::synth::Args),
+    Synth(Box<cli::synth::Args>),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Dictionaries => cli::dictionaries::run(),
+        Command::Detect(a) => cli::detect::run(a),
+        Command::Bench(b) => cli::bench::run(b),
         Command::Marker(a) => cli::marker::run(a),
         Command::Charuco(a) => cli::charuco::run(a),
         Command::Sheet(a) => cli::sheet::run(a),
         Command::Dictionary(a) => cli::dictionary::run(a),
-        Command::Synth(args) => cli::synth::run(args),
+        Command::Synth(args) => cli::synth::run(*args),
     };
     match result {
         Ok(code) => code,

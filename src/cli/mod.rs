@@ -1,6 +1,9 @@
 //! One file per subcommand: each has an `Args` (clap) and a `run` returning the exit code.
 
+pub mod bench;
 pub mod charuco;
+pub mod common;
+pub mod detect;
 pub mod dictionaries;
 pub mod dictionary;
 pub mod marker;

@@ -1,0 +1,72 @@
+#!/usr/bin/env python3
+"""Time markerloc and OpenCV on the same images in the same run, and report the ratio.
+
+    python3 scripts/bench_vs_opencv.py --dict DICT_4X4_50 [--iters 50] [--bin target/release/markerloc] IMAGES...
+
+OpenCV: cv2.aruco.ArucoDetector with default DetectorParameters, cv2.setNumThreads(1), timing of
+detectMarkers only on the already-decoded grey image (as `markerloc bench detect` times detection
+only). The two are run alternately per image so that machine load affects both alike.
+Prints one JSON line per image and a summary line with the median ratio.
+"""
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+
+import cv2
+
+
+def opencv_times(det, gray, iters):
+    det.detectMarkers(gray)  # warm-up
+    ts = []
+    for _ in range(iters):
+        t = time.perf_counter()
+        corners, ids, _ = det.detectMarkers(gray)
+        ts.append((time.perf_counter() - t) * 1e3)
+    return statistics.median(ts), min(ts), 0 if ids is None else len(ids)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dict", required=True)
+    ap.add_argument("--iters", type=int, default=50)
+    ap.add_argument("--bin", default="target/release/markerloc")
+    ap.add_argument("--subpix", action="store_true", help="OpenCV with CORNER_REFINE_SUBPIX")
+    ap.add_argument("images", nargs="+")
+    a = ap.parse_args()
+    cv2.setNumThreads(1)
+    name = a.dict.upper()
+    if not name.startswith("DICT_"):
+        name = "DICT_" + name
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+    p = cv2.aruco.DetectorParameters()
+    if a.subpix:
+        p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    det = cv2.aruco.ArucoDetector(d, p)
+    ratios = []
+    for img in a.images:
+        gray = cv2.imread(img, cv2.IMREAD_GRAYSCALE)
+        if gray is None:
+            print(json.dumps({"image": img, "error": "unreadable"}))
+            continue
+        cv_med, cv_min, cv_n = opencv_times(det, gray, a.iters)
+        out = subprocess.run([a.bin, "bench", "detect", "--dict", a.dict, "--iters", str(a.iters), img],
+                             capture_output=True, text=True, check=True)
+        ml = json.loads(out.stdout.strip().splitlines()[-1])
+        cv_med2, _, _ = opencv_times(det, gray, a.iters)  # again after, to bracket load changes
+        cv_med = min(cv_med, cv_med2)
+        ratio = cv_med / ml["median_ms"] if ml["median_ms"] > 0 else float("inf")
+        ratios.append(ratio)
+        print(json.dumps({"image": img, "width": gray.shape[1], "height": gray.shape[0],
+                          "markerloc_ms": ml["median_ms"], "opencv_ms": round(cv_med, 3),
+                          "markerloc_markers": ml["markers"], "opencv_markers": cv_n,
+                          "speedup": round(ratio, 2)}))
+    if ratios:
+        print(json.dumps({"summary": True, "images": len(ratios), "median_speedup": round(statistics.median(ratios), 2),
+                          "min_speedup": round(min(ratios), 2)}))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,84 @@
+//! `markerloc detect`: find markers in image files and print one JSON line per image.
+
+use super::common::{annotate, build_detector, DetectorArgs};
+use markerloc::image::io::load_gray;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// Detect markers in photos.
+///
+/// Prints one JSON object per image on stdout:
+///   {"image": PATH, "width": W, "height": H,
+///    "markers": [{"id": I, "corners": [[x,y],[x,y],[x,y],[x,y]], "hamming": H}]}
+/// Corners are in OpenCV's order (the marker's top-left, top-right, bottom-right, bottom-left) and
+/// pixel convention (the centre of the top-left pixel is (0,0)). With several dictionaries each
+/// marker also carries "dict". An unreadable image gives {"image": PATH, "error": "..."}; the other
+/// images are still processed and the exit code is 1.
+///
+/// Examples:
+///   markerloc detect --dict DICT_6X6_250 photo.jpg
+///   markerloc detect --dict 4x4_50,apriltag_36h11 --draw annotated/ *.png
+///   markerloc detect --dict my_dict.json --inverted scan.png
+#[derive(clap::Args, Debug)]
+#[command(verbatim_doc_comment)]
+pub struct Args {
+    #[command(flatten)]
+    pub detector: DetectorArgs,
+    /// Write an annotated copy (outline, first corner, id). With one image: the output file;
+    /// with several: a directory that receives <image stem>.png for each.
+    #[arg(long, value_name = "OUT")]
+    pub draw: Option<PathBuf>,
+    /// Image files (PNG, JPEG, PGM/PPM; colour is converted with OpenCV's weights).
+    #[arg(required = true, value_name = "IMAGE")]
+    pub images: Vec<PathBuf>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let mut detector = build_detector(&args.detector)?;
+    let several = args.images.len() > 1;
+    if let (Some(dir), true) = (&args.draw, several) {
+        std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("{}: cannot create directory: {e}", dir.display()))?;
+    }
+    let multi_dict = detector.dictionaries().len() > 1;
+    let mut failed = false;
+    for path in &args.images {
+        let line = match load_gray(path) {
+            Err(e) => {
+                failed = true;
+                serde_json::json!({"image": path.display().to_string(), "error": format!("{e:#}")})
+            }
+            Ok(img) => {
+                let view = img.view()?;
+                let markers = detector.detect(view);
+                let list: Vec<_> = markers
+                    .iter()
+                    .map(|m| {
+                        let mut o = serde_json::json!({"id": m.id, "corners": m.corners, "hamming": m.hamming});
+                        if multi_dict {
+                            o["dict"] = detector.dictionaries()[m.dict].name.clone().into();
+                        }
+                        o
+                    })
+                    .collect();
+                if let Some(out) = &args.draw {
+                    let target = if several { draw_path(out, path) } else { out.clone() };
+                    let dicts = detector.dictionaries();
+                    let canvas = annotate(&view, markers, dicts);
+                    if let Err(e) = markerloc::image::io::save_rgb(canvas.width, canvas.height, canvas.rgb, &target) {
+                        eprintln!("markerloc: warning: {e:#}");
+                        failed = true;
+                    }
+                }
+                serde_json::json!({"image": path.display().to_string(), "width": img.width(),
+                                   "height": img.height(), "markers": list})
+            }
+        };
+        println!("{line}");
+    }
+    Ok(if failed { ExitCode::from(1) } else { ExitCode::SUCCESS })
+}
+
+fn draw_path(dir: &Path, image: &Path) -> PathBuf {
+    let stem = image.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "image".into());
+    dir.join(format!("{stem}.png"))
+}
