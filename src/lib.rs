@@ -3,5 +3,6 @@
 //! The library is the product; the `markerloc` binary is a thin shell over it.
 //! One frame flows top to bottom: image → `detect` → pose → localisation → sinks.
 
+pub mod detect;
 pub mod dictionary;
 pub mod image;

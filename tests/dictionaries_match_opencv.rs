@@ -5,12 +5,14 @@ use std::path::Path;
 
 #[test]
 fn every_code_matches_opencv_json() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/reference/opencv-dictionaries.json");
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/reference/opencv-dictionaries.json");
     if !path.exists() {
         eprintln!("skipped: {} not present", path.display());
         return;
     }
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     let dicts = v["dictionaries"].as_array().unwrap();
     assert_eq!(dicts.len(), 22);
     assert_eq!(predefined_names().len(), dicts.len());
@@ -19,9 +21,21 @@ fn every_code_matches_opencv_json() {
         let name = jd["name"].as_str().unwrap();
         let d = Dictionary::predefined(name).unwrap();
         assert_eq!(d.name, name);
-        assert_eq!(d.marker_size as u64, jd["marker_size"].as_u64().unwrap(), "{name}");
-        assert_eq!(d.max_correction_bits as u64, jd["max_correction_bits"].as_u64().unwrap(), "{name}");
-        assert_eq!(d.opencv_enum().unwrap() as u64, jd["opencv_enum"].as_u64().unwrap(), "{name}");
+        assert_eq!(
+            d.marker_size as u64,
+            jd["marker_size"].as_u64().unwrap(),
+            "{name}"
+        );
+        assert_eq!(
+            d.max_correction_bits as u64,
+            jd["max_correction_bits"].as_u64().unwrap(),
+            "{name}"
+        );
+        assert_eq!(
+            d.opencv_enum().unwrap() as u64,
+            jd["opencv_enum"].as_u64().unwrap(),
+            "{name}"
+        );
         let bits = jd["bits"].as_array().unwrap();
         assert_eq!(d.len(), bits.len(), "{name}");
         for (id, b) in bits.iter().enumerate() {

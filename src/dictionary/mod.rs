@@ -6,7 +6,6 @@
 //! marker is turned by k quarter turns, with OpenCV's convention (`Dictionary::getByteListFromBits`):
 //! rotation 1 maps cell (r, c) of the seen bits to cell (c, n-1-r) of the canonical code.
 
-
 mod predefined_data;
 
 use serde::{Deserialize, Serialize};
@@ -109,7 +108,12 @@ impl Dictionary {
     }
 
     /// Build from canonical codes, precomputing rotations.
-    pub fn from_codes(name: String, marker_size: usize, max_correction_bits: u32, codes: Vec<u64>) -> Self {
+    pub fn from_codes(
+        name: String,
+        marker_size: usize,
+        max_correction_bits: u32,
+        codes: Vec<u64>,
+    ) -> Self {
         let rotations = codes
             .iter()
             .map(|&c| {
@@ -139,7 +143,11 @@ impl Dictionary {
     /// Bits of marker `id` as a row-major matrix, true = white.
     pub fn bits(&self, id: usize) -> Option<Vec<bool>> {
         let c = *self.codes.get(id)?;
-        Some((0..self.marker_size * self.marker_size).map(|i| (c >> i) & 1 == 1).collect())
+        Some(
+            (0..self.marker_size * self.marker_size)
+                .map(|i| (c >> i) & 1 == 1)
+                .collect(),
+        )
     }
 
     /// The best match of `seen` (bits sampled from an image, row-major as seen) within
@@ -188,8 +196,9 @@ impl Dictionary {
         let text = std::fs::read_to_string(path)
             .map_err(|e| anyhow::anyhow!("{}: cannot read dictionary: {e}", path.display()))?;
         let d = if text.trim_start().starts_with('{') {
-            let f: DictionaryFile = serde_json::from_str(&text)
-                .map_err(|e| anyhow::anyhow!("{}: not a dictionary JSON file: {e}", path.display()))?;
+            let f: DictionaryFile = serde_json::from_str(&text).map_err(|e| {
+                anyhow::anyhow!("{}: not a dictionary JSON file: {e}", path.display())
+            })?;
             Self::from_file(&f).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
         } else {
             parse_opencv_yaml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
@@ -210,7 +219,12 @@ impl Dictionary {
         if codes.is_empty() {
             anyhow::bail!("dictionary has no markers");
         }
-        Ok(Self::from_codes(f.name.clone(), n, f.max_correction_bits, codes))
+        Ok(Self::from_codes(
+            f.name.clone(),
+            n,
+            f.max_correction_bits,
+            codes,
+        ))
     }
 
     /// The JSON form of this dictionary.
@@ -223,7 +237,11 @@ impl Dictionary {
             bits: self
                 .codes
                 .iter()
-                .map(|c| (0..n2).map(|i| if (c >> i) & 1 == 1 { '1' } else { '0' }).collect())
+                .map(|c| {
+                    (0..n2)
+                        .map(|i| if (c >> i) & 1 == 1 { '1' } else { '0' })
+                        .collect()
+                })
                 .collect(),
             min_distance: Some(self.min_distance()),
         }
@@ -259,7 +277,9 @@ fn parse_bits(s: &str, n: usize) -> anyhow::Result<u64> {
         match ch {
             '1' => v |= 1 << i,
             '0' => {}
-            other => anyhow::bail!("unexpected character '{other}' at position {i} (expected '0' or '1')"),
+            other => anyhow::bail!(
+                "unexpected character '{other}' at position {i} (expected '0' or '1')"
+            ),
         }
     }
     Ok(v)
@@ -283,8 +303,9 @@ fn parse_opencv_yaml(text: &str) -> anyhow::Result<Dictionary> {
         let k = k.trim();
         let v = v.trim().trim_matches('"');
         let num = |what: &str| -> anyhow::Result<usize> {
-            v.parse::<usize>()
-                .map_err(|_| anyhow::anyhow!("line {line_no}: key '{what}': expected an integer, got '{v}'"))
+            v.parse::<usize>().map_err(|_| {
+                anyhow::anyhow!("line {line_no}: key '{what}': expected an integer, got '{v}'")
+            })
         };
         match k {
             "nmarkers" => nmarkers = Some(num(k)?),
@@ -309,7 +330,10 @@ fn parse_opencv_yaml(text: &str) -> anyhow::Result<Dictionary> {
         if *idx != i {
             anyhow::bail!("line {line_no}: marker_{idx} out of sequence (expected marker_{i})");
         }
-        codes.push(parse_bits(bits, n).map_err(|e| anyhow::anyhow!("line {line_no}: marker_{idx}: {e}"))?);
+        codes.push(
+            parse_bits(bits, n)
+                .map_err(|e| anyhow::anyhow!("line {line_no}: marker_{idx}: {e}"))?,
+        );
     }
     if let Some(k) = nmarkers {
         if k != codes.len() {
@@ -332,9 +356,17 @@ mod tests {
 
     #[test]
     fn names_are_forgiving_and_errors_list_valid_names() {
-        assert_eq!(Dictionary::predefined("4x4_50").unwrap().name, "DICT_4X4_50");
-        assert_eq!(Dictionary::predefined("dict_apriltag_36H11").unwrap().len(), 587);
-        let err = Dictionary::predefined("DICT_9X9_1").unwrap_err().to_string();
+        assert_eq!(
+            Dictionary::predefined("4x4_50").unwrap().name,
+            "DICT_4X4_50"
+        );
+        assert_eq!(
+            Dictionary::predefined("dict_apriltag_36H11").unwrap().len(),
+            587
+        );
+        let err = Dictionary::predefined("DICT_9X9_1")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("DICT_ARUCO_MIP_36h12"), "{err}");
         assert_eq!(predefined_names().len(), 22);
     }

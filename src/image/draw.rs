@@ -31,7 +31,11 @@ impl Canvas {
                 rgb.extend_from_slice(&[v, v, v]);
             }
         }
-        Self { width: w, height: h, rgb }
+        Self {
+            width: w,
+            height: h,
+            rgb,
+        }
     }
 
     /// Set one pixel; out-of-range coordinates are ignored.

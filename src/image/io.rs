@@ -6,13 +6,15 @@ use std::path::Path;
 /// Decode an image file to grey. Colour images use OpenCV's `cvtColor` weights; 16-bit images are
 /// scaled to 8 bits; alpha is ignored. Errors name the file.
 pub fn load_gray(path: &Path) -> anyhow::Result<GrayImage> {
-    let bytes = std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
+    let bytes =
+        std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
     decode_gray(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
 /// Decode encoded image bytes (format sniffed from the content) to grey.
 pub fn decode_gray(bytes: &[u8]) -> anyhow::Result<GrayImage> {
-    let dyn_img = image::load_from_memory(bytes).map_err(|e| anyhow::anyhow!("cannot decode image: {e}"))?;
+    let dyn_img =
+        image::load_from_memory(bytes).map_err(|e| anyhow::anyhow!("cannot decode image: {e}"))?;
     let (w, h) = (dyn_img.width() as usize, dyn_img.height() as usize);
     if w == 0 || h == 0 {
         anyhow::bail!("image is empty ({w}x{h})");
@@ -21,11 +23,19 @@ pub fn decode_gray(bytes: &[u8]) -> anyhow::Result<GrayImage> {
     let data = match dyn_img {
         D::ImageLuma8(g) => g.into_raw(),
         D::ImageLumaA8(g) => g.pixels().map(|p| p.0[0]).collect(),
-        D::ImageRgb8(c) => c.pixels().map(|p| rgb_to_gray(p.0[0], p.0[1], p.0[2])).collect(),
-        D::ImageRgba8(c) => c.pixels().map(|p| rgb_to_gray(p.0[0], p.0[1], p.0[2])).collect(),
+        D::ImageRgb8(c) => c
+            .pixels()
+            .map(|p| rgb_to_gray(p.0[0], p.0[1], p.0[2]))
+            .collect(),
+        D::ImageRgba8(c) => c
+            .pixels()
+            .map(|p| rgb_to_gray(p.0[0], p.0[1], p.0[2]))
+            .collect(),
         other => {
             let c = other.to_rgb8();
-            c.pixels().map(|p| rgb_to_gray(p.0[0], p.0[1], p.0[2])).collect()
+            c.pixels()
+                .map(|p| rgb_to_gray(p.0[0], p.0[1], p.0[2]))
+                .collect()
         }
     };
     Ok(GrayImage::from_vec(w, h, data)?)
@@ -33,8 +43,9 @@ pub fn decode_gray(bytes: &[u8]) -> anyhow::Result<GrayImage> {
 
 /// Save a grey image; the format follows the extension (png, jpg/jpeg, pgm).
 pub fn save_gray(img: &GrayImage, path: &Path) -> anyhow::Result<()> {
-    let buf = image::GrayImage::from_raw(img.width() as u32, img.height() as u32, img.data().to_vec())
-        .ok_or_else(|| anyhow::anyhow!("internal: image buffer size mismatch"))?;
+    let buf =
+        image::GrayImage::from_raw(img.width() as u32, img.height() as u32, img.data().to_vec())
+            .ok_or_else(|| anyhow::anyhow!("internal: image buffer size mismatch"))?;
     save_dynamic(&image::DynamicImage::ImageLuma8(buf), path)
 }
 
@@ -62,7 +73,8 @@ fn save_dynamic(img: &image::DynamicImage, path: &Path) -> anyhow::Result<()> {
     };
     if fmt == image::ImageFormat::Jpeg {
         // JPEG at quality 95: markers must survive printing from a JPEG.
-        let file = std::fs::File::create(path).map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", path.display()))?;
+        let file = std::fs::File::create(path)
+            .map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", path.display()))?;
         let mut w = std::io::BufWriter::new(file);
         let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut w, 95);
         img.write_with_encoder(enc)
@@ -78,8 +90,9 @@ fn save_dynamic(img: &image::DynamicImage, path: &Path) -> anyhow::Result<()> {
 pub fn jpeg_roundtrip(img: &GrayImage, quality: u8) -> anyhow::Result<GrayImage> {
     let mut out = Vec::new();
     let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100));
-    let buf = image::GrayImage::from_raw(img.width() as u32, img.height() as u32, img.data().to_vec())
-        .ok_or_else(|| anyhow::anyhow!("internal: image buffer size mismatch"))?;
+    let buf =
+        image::GrayImage::from_raw(img.width() as u32, img.height() as u32, img.data().to_vec())
+            .ok_or_else(|| anyhow::anyhow!("internal: image buffer size mismatch"))?;
     image::DynamicImage::ImageLuma8(buf).write_with_encoder(enc)?;
     decode_gray(&out)
 }

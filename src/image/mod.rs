@@ -34,7 +34,12 @@ pub struct ImageView<'a> {
 
 impl<'a> ImageView<'a> {
     /// A view over `data`; fails if the buffer cannot hold the rows or the image is empty.
-    pub fn new(data: &'a [u8], width: usize, height: usize, stride: usize) -> Result<Self, ImageError> {
+    pub fn new(
+        data: &'a [u8],
+        width: usize,
+        height: usize,
+        stride: usize,
+    ) -> Result<Self, ImageError> {
         if width == 0 || height == 0 {
             return Err(ImageError::Empty { width, height });
         }

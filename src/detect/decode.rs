@@ -1,0 +1,261 @@
+//! Reading a candidate's cells through its homography and looking the code up.
+//!
+//! No warped image is built: each cell is the mean of `s × s` bilinear samples taken in the
+//! inner part of the cell (a margin is ignored on every side), mapped straight from the marker's
+//! grid to the image. The cell means are split into black and white by Otsu's threshold on the
+//! means themselves; the border must be black (white for inverted markers, when enabled), and the
+//! data cells are matched against every dictionary of that size in all four rotations.
+
+use crate::dictionary::Dictionary;
+use crate::image::ImageView;
+
+/// Largest grid side: 8 data cells plus 4 border cells on each side.
+pub const MAX_GRID: usize = 16;
+
+/// A decoded candidate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Decoded {
+    pub dict: usize,
+    pub id: u32,
+    /// Quarter turns from `Dictionary::identify` (OpenCV's rotation).
+    pub rotation: u8,
+    pub hamming: u32,
+    pub inverted: bool,
+}
+
+/// Settings of the decode stage.
+#[derive(Clone, Copy, Debug)]
+pub struct DecodeParams {
+    pub border_bits: usize,
+    pub samples_per_cell: usize,
+    pub margin: f32,
+    pub max_border_error_rate: f64,
+    pub min_std_dev: f32,
+    pub error_correction_rate: f64,
+    pub detect_inverted: bool,
+}
+
+/// A projective map from the marker grid square `[0,1]²` to the image (Heckbert's closed form of
+/// the square-to-quad homography; no linear solve).
+#[derive(Clone, Copy, Debug)]
+pub struct SquareToQuad {
+    m: [f32; 8],
+}
+
+impl SquareToQuad {
+    /// `(0,0)→q[0]`, `(1,0)→q[1]`, `(1,1)→q[2]`, `(0,1)→q[3]`; `None` when degenerate.
+    pub fn new(q: &[[f32; 2]; 4]) -> Option<Self> {
+        let [p0, p1, p2, p3] = q.map(|p| [p[0] as f64, p[1] as f64]);
+        let (dx1, dx2, dx3) = (p1[0] - p2[0], p3[0] - p2[0], p0[0] - p1[0] + p2[0] - p3[0]);
+        let (dy1, dy2, dy3) = (p1[1] - p2[1], p3[1] - p2[1], p0[1] - p1[1] + p2[1] - p3[1]);
+        let den = dx1 * dy2 - dx2 * dy1;
+        if den.abs() < 1e-9 || !den.is_finite() {
+            return None;
+        }
+        let g = (dx3 * dy2 - dx2 * dy3) / den;
+        let h = (dx1 * dy3 - dx3 * dy1) / den;
+        let m = [
+            p1[0] - p0[0] + g * p1[0],
+            p3[0] - p0[0] + h * p3[0],
+            p0[0],
+            p1[1] - p0[1] + g * p1[1],
+            p3[1] - p0[1] + h * p3[1],
+            p0[1],
+            g,
+            h,
+        ];
+        if m.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        Some(Self {
+            m: m.map(|v| v as f32),
+        })
+    }
+
+    #[inline]
+    pub fn map(&self, u: f32, v: f32) -> [f32; 2] {
+        let m = &self.m;
+        let w = m[6] * u + m[7] * v + 1.0;
+        let w = if w.abs() < 1e-6 { 1e-6 } else { w };
+        [
+            (m[0] * u + m[1] * v + m[2]) / w,
+            (m[3] * u + m[4] * v + m[5]) / w,
+        ]
+    }
+}
+
+/// Move each corner half a pixel outwards (away from the centroid along the diagonal): contour
+/// points are the centres of the border pixels, the marker's edge is half a pixel further out.
+pub fn expand_half_pixel(c: &[[f32; 2]; 4]) -> [[f32; 2]; 4] {
+    let cx = (c[0][0] + c[1][0] + c[2][0] + c[3][0]) / 4.0;
+    let cy = (c[0][1] + c[1][1] + c[2][1] + c[3][1]) / 4.0;
+    c.map(|p| {
+        let (dx, dy) = (p[0] - cx, p[1] - cy);
+        let d = (dx * dx + dy * dy).sqrt().max(1e-3);
+        let k = std::f32::consts::FRAC_1_SQRT_2 / d;
+        [p[0] + dx * k, p[1] + dy * k]
+    })
+}
+
+/// Decode one candidate against `dicts` (corners clockwise on screen, already expanded to the
+/// marker's outer edge). Returns the best match over all dictionaries (lowest Hamming distance,
+/// first dictionary on ties).
+pub fn decode(
+    img: ImageView<'_>,
+    corners: &[[f32; 2]; 4],
+    dicts: &[Dictionary],
+    p: &DecodeParams,
+) -> Option<Decoded> {
+    let h = SquareToQuad::new(corners)?;
+    let mut best: Option<Decoded> = None;
+    let mut last_size = 0usize;
+    let mut bits: Option<(u64, bool)> = None;
+    for (di, d) in dicts.iter().enumerate() {
+        let n = d.marker_size;
+        if n != last_size {
+            bits = read_bits(img, &h, n, p);
+            last_size = n;
+        }
+        let Some((code, inverted)) = bits else {
+            continue;
+        };
+        let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
+        if let Some(m) = d.identify(code, max_err) {
+            if best.is_none_or(|b| m.hamming < b.hamming) {
+                best = Some(Decoded {
+                    dict: di,
+                    id: m.id,
+                    rotation: m.rotation,
+                    hamming: m.hamming,
+                    inverted,
+                });
+            }
+        }
+    }
+    best
+}
+
+/// Sample the `(n + 2·border)²` grid; return the data bits (1 = white, row-major as seen) and
+/// whether the marker is inverted, or `None` when the border test fails.
+fn read_bits(
+    img: ImageView<'_>,
+    h: &SquareToQuad,
+    n: usize,
+    p: &DecodeParams,
+) -> Option<(u64, bool)> {
+    let b = p.border_bits;
+    let m = n + 2 * b;
+    if m > MAX_GRID || n == 0 || n > 8 {
+        return None;
+    }
+    let mut cells = [0f32; MAX_GRID * MAX_GRID];
+    let s = p.samples_per_cell.max(1);
+    let inv_m = 1.0 / m as f32;
+    let span = (1.0 - 2.0 * p.margin) / s as f32;
+    let norm = 1.0 / (s * s) as f32;
+    for r in 0..m {
+        for c in 0..m {
+            let mut acc = 0.0;
+            for i in 0..s {
+                let v = (r as f32 + p.margin + (i as f32 + 0.5) * span) * inv_m;
+                for j in 0..s {
+                    let u = (c as f32 + p.margin + (j as f32 + 0.5) * span) * inv_m;
+                    let q = h.map(u, v);
+                    acc += img.sample_bilinear(q[0], q[1]);
+                }
+            }
+            cells[r * m + c] = acc * norm;
+        }
+    }
+    let cells = &cells[..m * m];
+    let thr = otsu(cells, p.min_std_dev)?;
+    let is_border = |r: usize, c: usize| r < b || c < b || r >= m - b || c >= m - b;
+    let mut border_white = 0usize;
+    let mut border_total = 0usize;
+    for r in 0..m {
+        for c in 0..m {
+            if is_border(r, c) {
+                border_total += 1;
+                border_white += (cells[r * m + c] > thr) as usize;
+            }
+        }
+    }
+    let allowed = (border_total as f64 * p.max_border_error_rate).floor() as usize;
+    let inverted = if border_white <= allowed {
+        false
+    } else if p.detect_inverted && border_total - border_white <= allowed {
+        true
+    } else {
+        return None;
+    };
+    let mut code = 0u64;
+    for r in 0..n {
+        for c in 0..n {
+            let white = cells[(r + b) * m + c + b] > thr;
+            if white != inverted {
+                code |= 1 << (r * n + c);
+            }
+        }
+    }
+    Some((code, inverted))
+}
+
+/// Otsu's threshold of a small set of values (the cell means), or `None` when their standard
+/// deviation is below `min_std` (a flat patch carries no code).
+fn otsu(v: &[f32], min_std: f32) -> Option<f32> {
+    let n = v.len();
+    let mut sorted = [0f32; MAX_GRID * MAX_GRID];
+    let sorted = &mut sorted[..n];
+    sorted.copy_from_slice(v);
+    sorted.sort_unstable_by(|a, b| a.total_cmp(b));
+    let total: f32 = sorted.iter().sum();
+    let mean = total / n as f32;
+    let var = sorted.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / n as f32;
+    if var.sqrt() < min_std || !var.is_finite() {
+        return None;
+    }
+    let mut best = f32::MIN;
+    let mut thr = mean;
+    let mut left = 0.0f32;
+    for k in 1..n {
+        left += sorted[k - 1];
+        let (n0, n1) = (k as f32, (n - k) as f32);
+        let (m0, m1) = (left / n0, (total - left) / n1);
+        let between = n0 * n1 * (m0 - m1) * (m0 - m1);
+        if between > best && sorted[k] > sorted[k - 1] {
+            best = between;
+            thr = 0.5 * (sorted[k - 1] + sorted[k]);
+        }
+    }
+    Some(thr)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn square_to_quad_maps_corners() {
+        let q = [[10.0, 10.0], [50.0, 12.0], [48.0, 55.0], [8.0, 40.0]];
+        let h = SquareToQuad::new(&q).unwrap();
+        for (uv, want) in [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
+            .iter()
+            .zip(q)
+        {
+            let got = h.map(uv.0, uv.1);
+            assert!(
+                (got[0] - want[0]).abs() < 1e-3 && (got[1] - want[1]).abs() < 1e-3,
+                "{got:?} {want:?}"
+            );
+        }
+        assert!(SquareToQuad::new(&[[0.0, 0.0]; 4]).is_none());
+    }
+
+    #[test]
+    fn otsu_splits_two_groups_and_rejects_flat() {
+        let v = [10.0, 12.0, 11.0, 200.0, 190.0, 205.0];
+        let t = otsu(&v, 5.0).unwrap();
+        assert!(t > 12.0 && t < 190.0);
+        assert!(otsu(&[100.0, 101.0, 99.0], 5.0).is_none());
+    }
+}

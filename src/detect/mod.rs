@@ -1,0 +1,294 @@
+//! ArUco marker detection, in pure Rust, one module per stage:
+//!
+//! ```text
+//! ImageView ─► threshold (adaptive mean, one pass per window) ─► contours (border following)
+//!           ─► quads (polygon fit, convex, 4 corners) ─► decode (cells through the homography,
+//!              Otsu, border test, dictionary lookup) ─► overlaps resolved ─► refine (line fit)
+//! ```
+//! Every stage owns its buffers, which are reused from frame to frame: after the first frame of a
+//! given size, `detect` does not allocate (tested with a counting allocator) when `threads == 1`.
+//! Conventions are OpenCV's: pixel centres at integer coordinates, corners in the marker's
+//! canonical order top-left, top-right, bottom-right, bottom-left (clockwise on screen), and the
+//! rotation returned by `Dictionary::identify` applied as OpenCV does
+//! (`std::rotate(begin, begin + 4 - r, end)`).
+
+pub mod contours;
+pub mod decode;
+pub mod params;
+pub mod quads;
+pub mod refine;
+pub mod threshold;
+
+pub use params::{CornerRefinement, DetectorParams};
+
+use crate::dictionary::Dictionary;
+use crate::image::ImageView;
+use contours::Contours;
+use decode::{DecodeParams, Decoded};
+use quads::{Candidate, QuadLimits, Quads};
+use std::time::{Duration, Instant};
+use threshold::Threshold;
+
+/// A detected marker.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Marker {
+    pub id: u32,
+    /// Index into [`Detector::dictionaries`].
+    pub dict: usize,
+    /// Top-left, top-right, bottom-right, bottom-left of the marker (outer edge of the border).
+    pub corners: [[f32; 2]; 4],
+    /// Bits corrected to match the dictionary code.
+    pub hamming: u32,
+}
+
+/// How long each stage of the last `detect` call took (summed over threshold windows).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimings {
+    pub threshold: Duration,
+    pub contours: Duration,
+    pub quads: Duration,
+    pub decode: Duration,
+    pub refine: Duration,
+    /// Candidates (quads) that reached the decode stage.
+    pub candidates: usize,
+}
+
+impl StageTimings {
+    pub fn total(&self) -> Duration {
+        self.threshold + self.contours + self.quads + self.decode + self.refine
+    }
+}
+
+/// A candidate that decoded, waiting for overlap resolution and refinement.
+#[derive(Clone, Copy, Debug)]
+struct Found {
+    cand: Candidate,
+    dec: Decoded,
+    keep: bool,
+}
+
+/// The detector: dictionaries, parameters and every stage's reusable buffers.
+pub struct Detector {
+    dicts: Vec<Dictionary>,
+    params: DetectorParams,
+    /// `dicts` indices ordered by marker size, so cells are sampled once per size.
+    threshold: Threshold,
+    contours: Contours,
+    quads: Quads,
+    candidates: Vec<Candidate>,
+    decoded: Vec<Option<Decoded>>,
+    found: Vec<Found>,
+    markers: Vec<Marker>,
+    timings: StageTimings,
+    pool: Option<rayon::ThreadPool>,
+}
+
+impl Detector {
+    /// A detector for `dicts` (at least one); fails on invalid parameters.
+    pub fn new(dicts: Vec<Dictionary>, params: DetectorParams) -> anyhow::Result<Self> {
+        params.validate()?;
+        if dicts.is_empty() {
+            anyhow::bail!("the detector needs at least one dictionary");
+        }
+        for d in &dicts {
+            if d.marker_size == 0 || d.marker_size > 8 || d.is_empty() {
+                anyhow::bail!(
+                    "dictionary '{}': marker_size must be 1..=8 and it must have markers",
+                    d.name
+                );
+            }
+        }
+        let pool = if params.threads > 1 {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(params.threads)
+                    .thread_name(|i| format!("markerloc-detect-{i}"))
+                    .build()?,
+            )
+        } else {
+            None
+        };
+        Ok(Self {
+            dicts,
+            params,
+            threshold: Threshold::default(),
+            contours: Contours::default(),
+            quads: Quads::default(),
+            candidates: Vec::new(),
+            decoded: Vec::new(),
+            found: Vec::new(),
+            markers: Vec::new(),
+            timings: StageTimings::default(),
+            pool,
+        })
+    }
+
+    pub fn dictionaries(&self) -> &[Dictionary] {
+        &self.dicts
+    }
+    pub fn params(&self) -> &DetectorParams {
+        &self.params
+    }
+    /// Per-stage durations of the last [`Detector::detect`].
+    pub fn timings(&self) -> &StageTimings {
+        &self.timings
+    }
+
+    /// Detect markers in `img`. Never panics; does not allocate once it has seen a frame of the
+    /// same size (with `threads == 1`).
+    pub fn detect(&mut self, img: ImageView<'_>) -> &[Marker] {
+        let p = &self.params;
+        let mut t = StageTimings::default();
+        self.markers.clear();
+        self.candidates.clear();
+        let (w, h) = (img.width(), img.height());
+        let side = w.max(h) as f64;
+        let min_len = (p.min_marker_perimeter_rate * side).max(4.0) as usize;
+        let max_len = (p.max_marker_perimeter_rate * side) as usize;
+        let lim = QuadLimits {
+            accuracy_rate: p.polygonal_approx_accuracy_rate,
+            min_corner_distance_rate: p.min_corner_distance_rate,
+            min_distance_to_border: p.min_distance_to_border,
+            width: w,
+            height: h,
+        };
+
+        // 1–3. Threshold, follow borders, keep convex quads (once per window size).
+        if w >= 3 && h >= 3 && max_len >= min_len {
+            for win in p.window_sizes() {
+                let t0 = Instant::now();
+                let bin =
+                    self.threshold
+                        .run(img, win, p.adaptive_thresh_constant, self.pool.as_ref());
+                let t1 = Instant::now();
+                self.contours.find(bin, min_len, max_len);
+                let t2 = Instant::now();
+                self.quads
+                    .extract(&self.contours, &lim, &mut self.candidates);
+                t.threshold += t1 - t0;
+                t.contours += t2 - t1;
+                t.quads += t2.elapsed();
+            }
+        }
+        t.candidates = self.candidates.len();
+
+        // 4. Decode every candidate (in parallel when asked; the order of results is fixed).
+        let t0 = Instant::now();
+        let dp = DecodeParams {
+            border_bits: p.marker_border_bits,
+            samples_per_cell: p.perspective_remove_pixel_per_cell,
+            margin: p.perspective_remove_ignored_margin_per_cell as f32,
+            max_border_error_rate: p.max_erroneous_bits_in_border_rate,
+            min_std_dev: p.min_otsu_std_dev as f32,
+            error_correction_rate: p.error_correction_rate,
+            detect_inverted: p.detect_inverted_marker,
+        };
+        self.decoded.clear();
+        self.decoded.resize(self.candidates.len(), None);
+        let dicts = &self.dicts;
+        let decode_one =
+            |c: &Candidate| decode::decode(img, &decode::expand_half_pixel(&c.corners), dicts, &dp);
+        match &self.pool {
+            Some(pool) if self.candidates.len() > 8 => {
+                use rayon::prelude::*;
+                let cands = &self.candidates;
+                pool.install(|| {
+                    self.decoded
+                        .par_iter_mut()
+                        .zip(cands.par_iter())
+                        .for_each(|(out, c)| *out = decode_one(c));
+                });
+            }
+            _ => {
+                for (out, c) in self.decoded.iter_mut().zip(&self.candidates) {
+                    *out = decode_one(c);
+                }
+            }
+        }
+        self.found.clear();
+        for (c, d) in self.candidates.iter().zip(&self.decoded) {
+            if let Some(dec) = d {
+                self.found.push(Found {
+                    cand: *c,
+                    dec: *dec,
+                    keep: true,
+                });
+            }
+        }
+        resolve_overlaps(&mut self.found, p.min_marker_distance_rate);
+        t.decode = t0.elapsed();
+
+        // 5. Canonical corner order, then sub-pixel refinement.
+        let t0 = Instant::now();
+        let border = p.marker_border_bits;
+        let refine = p.corner_refinement;
+        for f in self.found.iter().filter(|f| f.keep) {
+            let r = f.dec.rotation as usize % 4;
+            let c = &f.cand.corners;
+            let mut corners: [[f32; 2]; 4] = std::array::from_fn(|i| c[(i + 4 - r) % 4]);
+            if refine == CornerRefinement::Lines {
+                let cells = self.dicts[f.dec.dict].marker_size + 2 * border;
+                let start = decode::expand_half_pixel(&corners);
+                corners = refine::refine_corners(img, &start, cells, !f.dec.inverted);
+            }
+            self.markers.push(Marker {
+                id: f.dec.id,
+                dict: f.dec.dict,
+                corners,
+                hamming: f.dec.hamming,
+            });
+        }
+        t.refine = t0.elapsed();
+        self.timings = t;
+        &self.markers
+    }
+}
+
+/// Two decoded candidates closer than `rate` × the smaller perimeter (mean corner distance, best
+/// cyclic alignment) are one marker seen twice: the outer and inner edge of its border, or two
+/// threshold windows. Keep the clearly larger one; between near-equal ones, the lower Hamming
+/// distance, then the larger.
+fn resolve_overlaps(found: &mut [Found], rate: f64) {
+    for i in 0..found.len() {
+        for j in i + 1..found.len() {
+            if !found[i].keep || !found[j].keep {
+                continue;
+            }
+            let (a, b) = (&found[i].cand, &found[j].cand);
+            let lim = rate as f32 * a.perimeter.min(b.perimeter);
+            if mean_corner_dist2(&a.corners, &b.corners) >= lim * lim {
+                continue;
+            }
+            let (pa, pb) = (a.perimeter, b.perimeter);
+            let (ha, hb) = (found[i].dec.hamming, found[j].dec.hamming);
+            let keep_a = if pa > 1.1 * pb {
+                true
+            } else if pb > 1.1 * pa {
+                false
+            } else if ha != hb {
+                ha < hb
+            } else {
+                pa >= pb
+            };
+            if keep_a {
+                found[j].keep = false;
+            } else {
+                found[i].keep = false;
+            }
+        }
+    }
+}
+
+fn mean_corner_dist2(a: &[[f32; 2]; 4], b: &[[f32; 2]; 4]) -> f32 {
+    (0..4)
+        .map(|s| {
+            (0..4)
+                .map(|k| {
+                    let (p, q) = (a[k], b[(k + s) % 4]);
+                    (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)
+                })
+                .sum::<f32>()
+                / 4.0
+        })
+        .fold(f32::INFINITY, f32::min)
+}

@@ -1,0 +1,247 @@
+//! Detector parameters: OpenCV's `DetectorParameters` names where the meaning is the same, with
+//! defaults chosen (and measured) for this detector rather than copied.
+
+use anyhow::bail;
+
+/// How corners are refined after a candidate has been decoded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum CornerRefinement {
+    /// Corners of the polygon fitted to the pixel contour (integer pixel centres of the border
+    /// pixels, like OpenCV's `CORNER_REFINE_NONE`).
+    None,
+    /// Fit a straight line to sub-pixel edge points along each side and intersect neighbouring
+    /// sides. Uses every pixel of the edge rather than a small window around the corner, so it
+    /// is more accurate than `cornerSubPix` and unaffected by the blur of the corner itself.
+    #[default]
+    Lines,
+}
+
+/// Parameters of [`super::Detector`]. All rates are relative to the larger image side or to the
+/// candidate's perimeter exactly as in OpenCV.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DetectorParams {
+    /// Smallest adaptive-threshold window (odd, ≥ 3). OpenCV thresholds the image once per window
+    /// size from min to max in `step` increments (3, 13, 23 by default), which is most of its run
+    /// time. Measured here, one window of 15 px (min = max = 15) keeps recall on every real photo
+    /// and small tag we have (see the crate's detect tests and `scripts/bench_detect_vs_opencv.py`),
+    /// so the default is a single pass; set min < max for OpenCV's multi-pass behaviour.
+    pub adaptive_thresh_win_size_min: usize,
+    /// Largest adaptive-threshold window (odd, ≤ 255; box sums are kept in 16 bits).
+    pub adaptive_thresh_win_size_max: usize,
+    /// Step between window sizes (≥ 1).
+    pub adaptive_thresh_win_size_step: usize,
+    /// A pixel is dark (candidate border) when it is at least this much below its local mean.
+    pub adaptive_thresh_constant: f64,
+    /// Minimum contour length as a fraction of the larger image side (OpenCV: 0.03).
+    pub min_marker_perimeter_rate: f64,
+    /// Maximum contour length as a fraction of the larger image side (OpenCV: 4.0).
+    pub max_marker_perimeter_rate: f64,
+    /// Douglas–Peucker tolerance as a fraction of the contour length (OpenCV: 0.03).
+    pub polygonal_approx_accuracy_rate: f64,
+    /// Minimum side of a quad as a fraction of its contour length (OpenCV: 0.05).
+    pub min_corner_distance_rate: f64,
+    /// Minimum distance in pixels of any corner to the image border (OpenCV: 3).
+    pub min_distance_to_border: usize,
+    /// Two candidates whose corners are, on average, closer than this fraction of the smaller
+    /// perimeter are the same marker (e.g. outer edge and inner edge of the black border); the
+    /// larger one is kept. OpenCV's `minMarkerDistanceRate` (0.125 in OpenCV 5).
+    pub min_marker_distance_rate: f64,
+    /// Width of the marker border in cells (OpenCV: 1).
+    pub marker_border_bits: usize,
+    /// Samples per cell side when reading bits (the cell is read through the homography at
+    /// `n × n` points, no warped image is built). OpenCV warps 4 px per cell.
+    pub perspective_remove_pixel_per_cell: usize,
+    /// Fraction of the cell ignored on each side when reading it (OpenCV: 0.13).
+    pub perspective_remove_ignored_margin_per_cell: f64,
+    /// Fraction of border cells that may read white. OpenCV 5 allows 0.35, which lets many
+    /// textured non-markers through to the id lookup; 0.04 (one wrong cell of a 6x6 border)
+    /// is enough for real blur and keeps false positives out.
+    pub max_erroneous_bits_in_border_rate: f64,
+    /// Minimum standard deviation of the cell intensities; flatter candidates are rejected
+    /// (OpenCV: 5).
+    pub min_otsu_std_dev: f64,
+    /// Fraction of the dictionary's correctable bits that is corrected. OpenCV's 0.6 is known to
+    /// produce wrong ids. Default 0.34, measured: see `scripts/bench_detect_vs_opencv.py` output
+    /// in the module docs of `detect` — zero detections on the 35 background photos and no wrong
+    /// id on cluttered scenes, with the same recall as 0.6 on the real photos.
+    pub error_correction_rate: f64,
+    /// Corner refinement method (on by default).
+    pub corner_refinement: CornerRefinement,
+    /// Also accept markers with a white border on a dark background.
+    pub detect_inverted_marker: bool,
+    /// Worker threads (1 = run on the caller's thread, allocation-free). Results do not depend
+    /// on the number of threads.
+    pub threads: usize,
+}
+
+impl Default for DetectorParams {
+    fn default() -> Self {
+        Self {
+            adaptive_thresh_win_size_min: 15,
+            adaptive_thresh_win_size_max: 15,
+            adaptive_thresh_win_size_step: 10,
+            adaptive_thresh_constant: 7.0,
+            min_marker_perimeter_rate: 0.03,
+            max_marker_perimeter_rate: 4.0,
+            polygonal_approx_accuracy_rate: 0.03,
+            min_corner_distance_rate: 0.05,
+            min_distance_to_border: 3,
+            min_marker_distance_rate: 0.125,
+            marker_border_bits: 1,
+            perspective_remove_pixel_per_cell: 3,
+            perspective_remove_ignored_margin_per_cell: 0.2,
+            max_erroneous_bits_in_border_rate: 0.04,
+            min_otsu_std_dev: 5.0,
+            error_correction_rate: 0.34,
+            corner_refinement: CornerRefinement::Lines,
+            detect_inverted_marker: false,
+            threads: 1,
+        }
+    }
+}
+
+impl DetectorParams {
+    /// Check every field; the error names the field and the allowed range.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let (lo, hi, st) = (
+            self.adaptive_thresh_win_size_min,
+            self.adaptive_thresh_win_size_max,
+            self.adaptive_thresh_win_size_step,
+        );
+        if lo < 3 || lo > 255 || hi > 255 || hi < lo {
+            bail!("adaptive_thresh_win_size_min/max must satisfy 3 <= min <= max <= 255 (got {lo}, {hi})");
+        }
+        if st == 0 {
+            bail!("adaptive_thresh_win_size_step must be >= 1");
+        }
+        let finite = |name: &str, v: f64, min: f64, max: f64| -> anyhow::Result<()> {
+            if !v.is_finite() || v < min || v > max {
+                bail!("{name} must be in [{min}, {max}] (got {v})");
+            }
+            Ok(())
+        };
+        finite(
+            "adaptive_thresh_constant",
+            self.adaptive_thresh_constant,
+            -255.0,
+            255.0,
+        )?;
+        finite(
+            "min_marker_perimeter_rate",
+            self.min_marker_perimeter_rate,
+            0.0,
+            16.0,
+        )?;
+        finite(
+            "max_marker_perimeter_rate",
+            self.max_marker_perimeter_rate,
+            0.0,
+            16.0,
+        )?;
+        if self.max_marker_perimeter_rate < self.min_marker_perimeter_rate {
+            bail!("max_marker_perimeter_rate must be >= min_marker_perimeter_rate");
+        }
+        finite(
+            "polygonal_approx_accuracy_rate",
+            self.polygonal_approx_accuracy_rate,
+            0.0,
+            1.0,
+        )?;
+        finite(
+            "min_corner_distance_rate",
+            self.min_corner_distance_rate,
+            0.0,
+            1.0,
+        )?;
+        finite(
+            "min_marker_distance_rate",
+            self.min_marker_distance_rate,
+            0.0,
+            1.0,
+        )?;
+        if self.marker_border_bits == 0 || self.marker_border_bits > 4 {
+            bail!(
+                "marker_border_bits must be 1..=4 (got {})",
+                self.marker_border_bits
+            );
+        }
+        if self.perspective_remove_pixel_per_cell == 0
+            || self.perspective_remove_pixel_per_cell > 16
+        {
+            bail!(
+                "perspective_remove_pixel_per_cell must be 1..=16 (got {})",
+                self.perspective_remove_pixel_per_cell
+            );
+        }
+        finite(
+            "perspective_remove_ignored_margin_per_cell",
+            self.perspective_remove_ignored_margin_per_cell,
+            0.0,
+            0.45,
+        )?;
+        finite(
+            "max_erroneous_bits_in_border_rate",
+            self.max_erroneous_bits_in_border_rate,
+            0.0,
+            1.0,
+        )?;
+        finite("min_otsu_std_dev", self.min_otsu_std_dev, 0.0, 255.0)?;
+        finite(
+            "error_correction_rate",
+            self.error_correction_rate,
+            0.0,
+            1.0,
+        )?;
+        if self.threads == 0 || self.threads > 256 {
+            bail!("threads must be 1..=256 (got {})", self.threads);
+        }
+        Ok(())
+    }
+
+    /// The odd window sizes to threshold with, OpenCV's loop (even sizes are rounded up).
+    pub(crate) fn window_sizes(&self) -> impl Iterator<Item = usize> + '_ {
+        (self.adaptive_thresh_win_size_min..=self.adaptive_thresh_win_size_max)
+            .step_by(self.adaptive_thresh_win_size_step.max(1))
+            .map(|w| (w | 1).min(255))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_bad_values_are_named() {
+        DetectorParams::default().validate().unwrap();
+        let p = DetectorParams {
+            error_correction_rate: f64::NAN,
+            ..Default::default()
+        };
+        assert!(p
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("error_correction_rate"));
+        let p = DetectorParams {
+            adaptive_thresh_win_size_min: 2,
+            ..Default::default()
+        };
+        assert!(p.validate().is_err());
+        let p = DetectorParams {
+            threads: 0,
+            ..Default::default()
+        };
+        assert!(p.validate().unwrap_err().to_string().contains("threads"));
+    }
+
+    #[test]
+    fn window_sizes_follow_opencv_loop() {
+        let p = DetectorParams {
+            adaptive_thresh_win_size_min: 3,
+            adaptive_thresh_win_size_max: 23,
+            adaptive_thresh_win_size_step: 10,
+            ..Default::default()
+        };
+        assert_eq!(p.window_sizes().collect::<Vec<_>>(), vec![3, 13, 23]);
+    }
+}
