@@ -5,3 +5,7 @@
 
 pub mod dictionary;
 pub mod image;
+pub mod geometry;
+pub mod locate;
+pub mod map;
+pub mod pose;

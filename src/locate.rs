@@ -1,0 +1,418 @@
+//! Localisation: from marker poses in the camera to where the camera — and the robot carrying it
+//! — is, relative to one marker or in the world frame of a [`MarkerMap`].
+//!
+//! Frames and names: `a_from_b` is the pose taking coordinates in frame b to frame a. A marker
+//! pose from [`crate::pose`] is `camera_from_marker`; the camera's mounting on the robot is
+//! `robot_from_camera` ([`CameraMount`]); a map gives `world_from_marker`. Then
+//! `world_from_robot = world_from_marker · camera_from_marker⁻¹ · robot_from_camera⁻¹`.
+//!
+//! Robot body axes follow ROS REP-103: x forward, y left, z up. The camera frame is OpenCV's:
+//! x right, y down, z along the optical axis.
+
+use crate::geometry::camera::Camera;
+use crate::geometry::se3::{average_quaternions, euler_from_rotation, rotation_from_euler, EulerOrder, Pose};
+use crate::map::MarkerMap;
+use crate::pose::{estimate_marker_pose, MarkerPose, PoseOptions};
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use serde::Serialize;
+
+/// How the camera sits on the robot: the camera's pose in the robot frame (robot ← camera).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraMount {
+    pub robot_from_camera: Pose,
+}
+
+impl Default for CameraMount {
+    /// Camera frame = robot frame (positions of the camera itself; heading then uses camera x).
+    fn default() -> Self {
+        Self { robot_from_camera: Pose::identity() }
+    }
+}
+
+impl CameraMount {
+    /// A camera looking straight ahead along the robot's x axis, image upright, its optical
+    /// centre at `translation` in the robot frame (metres, REP-103 axes).
+    pub fn forward_facing(translation: [f64; 3]) -> Self {
+        // Columns: camera x (image right) = robot −y, camera y (image down) = robot −z,
+        // camera z (optical axis) = robot +x.
+        let r = Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
+        Self { robot_from_camera: Pose::new(Rotation3::from_matrix_unchecked(r), Vector3::from(translation)) }
+    }
+
+    /// A forward-facing camera additionally turned by roll/pitch/yaw (degrees, about the robot's
+    /// fixed x, y, z axes): e.g. pitch 20 for a camera tilted 20° down, yaw 90 for one looking left.
+    pub fn forward_facing_rpy_deg(translation: [f64; 3], rpy_deg: [f64; 3]) -> Self {
+        let base = Self::forward_facing(translation).robot_from_camera.rotation;
+        let turn = rotation_from_euler(rpy_deg.map(f64::to_radians), EulerOrder::RPY);
+        Self { robot_from_camera: Pose::new(turn * base, Vector3::from(translation)) }
+    }
+
+    /// A mount given directly as robot ← camera: translation and the camera frame's rotation
+    /// in the robot frame as roll/pitch/yaw degrees (fixed x, y, z axes).
+    pub fn from_translation_rpy_deg(translation: [f64; 3], rpy_deg: [f64; 3]) -> Self {
+        let r = rotation_from_euler(rpy_deg.map(f64::to_radians), EulerOrder::RPY);
+        Self { robot_from_camera: Pose::new(r, Vector3::from(translation)) }
+    }
+}
+
+/// Camera centre in marker coordinates: −Rᵀ·t.
+pub fn camera_in_marker(camera_from_marker: &Pose) -> Vector3<f64> {
+    -(camera_from_marker.rotation.inverse() * camera_from_marker.translation)
+}
+
+/// The robot's pose in the marker frame: marker ← robot.
+pub fn robot_in_marker(camera_from_marker: &Pose, mount: &CameraMount) -> Pose {
+    camera_from_marker.inverse().compose(&mount.robot_from_camera.inverse())
+}
+
+/// Which plane the robot drives in, for the planar (x, y, heading) form.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum GroundPlane {
+    /// The frame's z axis is up (world/map frames, REP-103): x, y are the frame's, heading is
+    /// the angle of the robot's forward (x) axis from the frame's +x, counter-clockwise seen
+    /// from above (about +z), in (−180°, 180°].
+    #[default]
+    ZUp,
+    /// The frame is a marker hanging upright on a wall (its y axis up): planar x = the marker's
+    /// z (distance out from the wall), planar y = the marker's x (along the wall, to the right
+    /// as seen facing the marker), so (x, y, up) is right-handed; heading is counter-clockwise
+    /// seen from above, from planar +x. A robot squarely facing the marker has heading 180°.
+    WallMarker,
+}
+
+/// Pose in the floor plane.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PlanarPose {
+    pub x: f64,
+    pub y: f64,
+    /// Radians, counter-clockwise (see [`GroundPlane`]).
+    pub heading: f64,
+    pub heading_deg: f64,
+}
+
+/// The planar form of `frame_from_robot`.
+pub fn planar(frame_from_robot: &Pose, plane: GroundPlane) -> PlanarPose {
+    let p = frame_from_robot.translation;
+    let f = frame_from_robot.rotation * Vector3::x();
+    let (x, y, fx, fy) = match plane {
+        GroundPlane::ZUp => (p.x, p.y, f.x, f.y),
+        GroundPlane::WallMarker => (p.z, p.x, f.z, f.x),
+    };
+    let heading = fy.atan2(fx);
+    PlanarPose { x, y, heading, heading_deg: heading.to_degrees() }
+}
+
+/// A pose written out for JSON: translation, quaternion (w, x, y, z), roll/pitch/yaw degrees
+/// (fixed x, y, z axes: R = Rz(yaw)·Ry(pitch)·Rx(roll)), and the rotation vector.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PoseRecord {
+    pub translation: [f64; 3],
+    pub quaternion_wxyz: [f64; 4],
+    pub rpy_deg: [f64; 3],
+    pub rvec: [f64; 3],
+}
+
+impl From<&Pose> for PoseRecord {
+    fn from(p: &Pose) -> Self {
+        let q = p.quaternion();
+        let q = if q.w < 0.0 { -q.into_inner() } else { q.into_inner() };
+        Self {
+            translation: p.tvec(),
+            quaternion_wxyz: [q.w, q.i, q.j, q.k],
+            rpy_deg: euler_from_rotation(&p.rotation, EulerOrder::RPY).map(f64::to_degrees),
+            rvec: p.rvec(),
+        }
+    }
+}
+
+/// Everything a single marker says about where the robot is, in that marker's frame.
+#[derive(Clone, Debug, Serialize)]
+pub struct MarkerLocation {
+    /// Camera centre in marker coordinates (−Rᵀt).
+    pub camera_position: [f64; 3],
+    /// |t|: camera to marker centre.
+    pub distance: f64,
+    /// marker ← robot.
+    pub robot: PoseRecord,
+    pub planar: PlanarPose,
+}
+
+/// Localise against one marker (no map).
+pub fn locate_from_marker(marker: &MarkerPose, mount: &CameraMount, plane: GroundPlane) -> MarkerLocation {
+    let cm = marker.pose();
+    let robot = robot_in_marker(&cm, mount);
+    MarkerLocation {
+        camera_position: camera_in_marker(&cm).into(),
+        distance: marker.distance(),
+        robot: PoseRecord::from(&robot),
+        planar: planar(&robot, plane),
+    }
+}
+
+/// Tunables for map localisation.
+#[derive(Clone, Debug)]
+pub struct LocateOptions {
+    pub pose: PoseOptions,
+    /// Plane for the planar form of the world pose. Default z up.
+    pub plane: GroundPlane,
+    /// Gate = max(this many robust sigmas (1.4826·MAD) of the deviations from the median, the
+    /// floors below). Default 3.
+    pub gate_sigmas: f64,
+    /// Position gate floor: metres, plus a fraction of the median camera–marker distance
+    /// (pose error grows with distance). Defaults 0.05 m and 0.05.
+    pub min_position_gate_m: f64,
+    pub min_position_gate_fraction: f64,
+    /// Rotation gate floor, degrees. Default 10 (a flipped solution is typically 20°+ away).
+    pub min_rotation_gate_deg: f64,
+    /// Reprojection error floor (px) in the weights, so an exact 4-point fit does not get
+    /// infinite weight. Default 0.1.
+    pub weight_floor_px: f64,
+}
+
+impl Default for LocateOptions {
+    fn default() -> Self {
+        Self {
+            pose: PoseOptions::default(),
+            plane: GroundPlane::ZUp,
+            gate_sigmas: 3.0,
+            min_position_gate_m: 0.05,
+            min_position_gate_fraction: 0.05,
+            min_rotation_gate_deg: 10.0,
+            weight_floor_px: 0.1,
+        }
+    }
+}
+
+/// One mapped marker's part in a fused world pose.
+#[derive(Clone, Debug, Serialize)]
+pub struct Contribution {
+    pub id: u32,
+    pub used: bool,
+    /// Relative weight, ∝ side_px² / max(reproj_px, floor)²: the inverse variance of a pose
+    /// whose image error scales with corner noise and inversely with the marker's size.
+    pub weight: f64,
+    /// The robot's world pose from this marker alone.
+    pub robot: PoseRecord,
+    pub distance: f64,
+    pub reproj_px: f64,
+    pub side_px: f64,
+    pub ambiguity: f64,
+    /// Distance (m) and angle (°) from the median estimate.
+    pub deviation_m: f64,
+    pub deviation_deg: f64,
+    /// True when the second IPPE solution was used because it agrees with the other markers.
+    pub used_alternative: bool,
+}
+
+/// How much to trust a fused pose.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct FusionQuality {
+    pub used: usize,
+    pub rejected: usize,
+    /// Weighted RMS distance (m) / angle (°) of the used estimates from the fused pose (0 for one).
+    pub position_spread_m: f64,
+    pub rotation_spread_deg: f64,
+    pub mean_reproj_px: f64,
+    /// Heuristic in [0, 1]: fit · support · consistency, with fit = 1 / (1 + (mean_reproj_px)²),
+    /// support = 1 − 0.5^used (one marker 0.5, two 0.75, …), consistency = used / (used + rejected).
+    pub score: f64,
+}
+
+/// The robot in the world from all visible mapped markers.
+#[derive(Clone, Debug, Serialize)]
+pub struct WorldLocation {
+    /// world ← robot; None when no mapped marker gave a usable pose.
+    #[serde(skip)]
+    pub robot_pose: Option<Pose>,
+    pub robot: Option<PoseRecord>,
+    pub planar: Option<PlanarPose>,
+    pub quality: FusionQuality,
+    pub markers: Vec<Contribution>,
+    /// Human-readable notes: unmapped markers, flagged poses, rejected outliers.
+    pub notes: Vec<String>,
+}
+
+struct Candidate {
+    id: u32,
+    marker: MarkerPose,
+    world: Pose,
+    alt_world: Option<Pose>,
+    weight: f64,
+}
+
+/// Localise in the map from detected markers `(id, corners in pixels)`. Each mapped marker's
+/// pose is estimated with its own length; `previous` (the robot's world pose in the previous
+/// frame) resolves ambiguous single-marker poses for video.
+pub fn locate_in_map(
+    detections: &[(u32, [[f32; 2]; 4])],
+    camera: &Camera,
+    map: &MarkerMap,
+    mount: &CameraMount,
+    opts: &LocateOptions,
+    previous: Option<&Pose>,
+) -> WorldLocation {
+    let mut notes = Vec::new();
+    let mut cands = Vec::new();
+    let camera_from_robot = mount.robot_from_camera.inverse();
+    for (id, corners) in detections {
+        let (Some(m), Some(length)) = (map.get(*id), map.length_for(*id)) else {
+            notes.push(format!("marker {id}: not in the map, ignored"));
+            continue;
+        };
+        let expected = previous.map(|w| m.world_from_marker.inverse().compose(w).compose(&mount.robot_from_camera).inverse());
+        let Some(mp) = estimate_marker_pose(corners, length, camera, &opts.pose, expected.as_ref()) else {
+            notes.push(format!("marker {id}: no pose (degenerate corners)"));
+            continue;
+        };
+        if mp.flagged {
+            notes.push(format!(
+                "marker {id}: reprojection error {:.2} px > {:.2} px, not used",
+                mp.reproj_px, opts.pose.max_reproj_px
+            ));
+            continue;
+        }
+        let to_world = |cm: Pose| m.world_from_marker.compose(&cm.inverse()).compose(&camera_from_robot);
+        let world = to_world(mp.pose());
+        let alt_world = mp.alt_pose().map(to_world);
+        let e = mp.reproj_px.max(opts.weight_floor_px);
+        let weight = mp.side_px * mp.side_px / (e * e);
+        cands.push(Candidate { id: *id, marker: mp, world, alt_world, weight });
+    }
+    fuse(cands, opts, notes)
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Median position (per axis) and medoid rotation of the candidates.
+fn robust_centre(poses: &[Pose]) -> Pose {
+    let mut t = Vector3::zeros();
+    for k in 0..3 {
+        let mut v: Vec<f64> = poses.iter().map(|p| p.translation[k]).collect();
+        t[k] = median(&mut v);
+    }
+    let medoid = poses
+        .iter()
+        .min_by(|a, b| {
+            let sa: f64 = poses.iter().map(|o| a.rotation_angle_to_deg(o)).sum();
+            let sb: f64 = poses.iter().map(|o| b.rotation_angle_to_deg(o)).sum();
+            sa.total_cmp(&sb)
+        })
+        .map(|p| p.rotation)
+        .unwrap_or_else(Rotation3::identity);
+    Pose::new(medoid, t)
+}
+
+fn fuse(mut cands: Vec<Candidate>, opts: &LocateOptions, mut notes: Vec<String>) -> WorldLocation {
+    let n = cands.len();
+    let mut used = vec![true; n];
+    let mut used_alt = vec![false; n];
+    let mut centre = robust_centre(&cands.iter().map(|c| c.world).collect::<Vec<_>>());
+    let mut dists: Vec<f64> = cands.iter().map(|c| c.marker.distance()).collect();
+    let med_dist = median(&mut dists);
+    let pos_floor = opts.min_position_gate_m + opts.min_position_gate_fraction * med_dist;
+    if n >= 3 {
+        // An ambiguous marker whose other solution agrees with the consensus was flipped.
+        for (i, c) in cands.iter_mut().enumerate() {
+            if let Some(alt) = c.alt_world {
+                let d_now = (c.world.translation - centre.translation).norm();
+                let d_alt = (alt.translation - centre.translation).norm();
+                if d_alt < d_now && c.marker.ambiguity > opts.pose.ambiguity_threshold {
+                    notes.push(format!("marker {}: used the second IPPE solution, which agrees with the other markers", c.id));
+                    c.world = alt;
+                    used_alt[i] = true;
+                }
+            }
+        }
+        centre = robust_centre(&cands.iter().map(|c| c.world).collect::<Vec<_>>());
+    }
+    let dev_m: Vec<f64> = cands.iter().map(|c| (c.world.translation - centre.translation).norm()).collect();
+    let dev_deg: Vec<f64> = cands.iter().map(|c| c.world.rotation_angle_to_deg(&centre)).collect();
+    if n >= 3 {
+        let gate_p = pos_floor.max(opts.gate_sigmas * 1.4826 * median(&mut dev_m.clone()));
+        let gate_r = opts.min_rotation_gate_deg.max(opts.gate_sigmas * 1.4826 * median(&mut dev_deg.clone()));
+        for i in 0..n {
+            if dev_m[i] > gate_p || dev_deg[i] > gate_r {
+                used[i] = false;
+                notes.push(format!(
+                    "marker {}: rejected as an outlier ({:.3} m / {:.1}° from the median; gates {:.3} m / {:.1}°)",
+                    cands[i].id, dev_m[i], dev_deg[i], gate_p, gate_r
+                ));
+            }
+        }
+    } else if n == 2 {
+        let d = (cands[0].world.translation - cands[1].world.translation).norm();
+        let a = cands[0].world.rotation_angle_to_deg(&cands[1].world);
+        if d > 2.0 * pos_floor || a > 2.0 * opts.min_rotation_gate_deg {
+            let drop = if cands[0].weight >= cands[1].weight { 1 } else { 0 };
+            used[drop] = false;
+            notes.push(format!(
+                "markers {} and {} disagree by {d:.3} m / {a:.1}°; kept the better-measured marker {}",
+                cands[0].id,
+                cands[1].id,
+                cands[1 - drop].id
+            ));
+        }
+    }
+    let kept: Vec<usize> = (0..n).filter(|&i| used[i]).collect();
+    let robot_pose = if kept.is_empty() {
+        None
+    } else {
+        let wsum: f64 = kept.iter().map(|&i| cands[i].weight).sum();
+        let t = kept.iter().map(|&i| cands[i].world.translation * cands[i].weight).sum::<Vector3<f64>>() / wsum;
+        let qs: Vec<_> = kept.iter().map(|&i| cands[i].world.quaternion()).collect();
+        let ws: Vec<_> = kept.iter().map(|&i| cands[i].weight).collect();
+        average_quaternions(&qs, &ws).map(|q| Pose::new(q.to_rotation_matrix(), t))
+    };
+    let mut quality = FusionQuality { used: kept.len(), rejected: n - kept.len(), ..Default::default() };
+    if let Some(p) = &robot_pose {
+        let wsum: f64 = kept.iter().map(|&i| cands[i].weight).sum();
+        let var_p: f64 = kept.iter().map(|&i| cands[i].weight * (cands[i].world.translation - p.translation).norm_squared()).sum();
+        let var_r: f64 = kept.iter().map(|&i| cands[i].weight * cands[i].world.rotation_angle_to_deg(p).powi(2)).sum();
+        quality.position_spread_m = (var_p / wsum).sqrt();
+        quality.rotation_spread_deg = (var_r / wsum).sqrt();
+        quality.mean_reproj_px = kept.iter().map(|&i| cands[i].marker.reproj_px).sum::<f64>() / kept.len() as f64;
+        let fit = 1.0 / (1.0 + quality.mean_reproj_px.powi(2));
+        let support = 1.0 - 0.5f64.powi(kept.len() as i32);
+        let consistency = kept.len() as f64 / n as f64;
+        quality.score = fit * support * consistency;
+    } else if n == 0 {
+        notes.push("no mapped marker with a usable pose".into());
+    }
+    let wmax = cands.iter().map(|c| c.weight).fold(0.0, f64::max);
+    let markers = cands
+        .iter()
+        .enumerate()
+        .map(|(i, c)| Contribution {
+            id: c.id,
+            used: used[i],
+            weight: if wmax > 0.0 { c.weight / wmax } else { 0.0 },
+            robot: PoseRecord::from(&c.world),
+            distance: c.marker.distance(),
+            reproj_px: c.marker.reproj_px,
+            side_px: c.marker.side_px,
+            ambiguity: c.marker.ambiguity,
+            deviation_m: dev_m[i],
+            deviation_deg: dev_deg[i],
+            used_alternative: used_alt[i],
+        })
+        .collect();
+    WorldLocation {
+        robot: robot_pose.as_ref().map(PoseRecord::from),
+        planar: robot_pose.as_ref().map(|p| planar(p, opts.plane)),
+        robot_pose,
+        quality,
+        markers,
+        notes,
+    }
+}

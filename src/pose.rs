@@ -1,0 +1,179 @@
+//! Single-marker pose: detected corners → the marker's pose in the camera (OpenCV's `rvec`,
+//! `tvec` convention), with the second IPPE solution, an ambiguity figure and a quality flag.
+//!
+//! Pipeline: undistort the corners (converged, not OpenCV's 5 fixed-point steps), IPPE on the
+//! square (two candidate poses), Levenberg–Marquardt on both in pixels through the distortion
+//! model, then keep the one with the lower reprojection error — unless the two are too close to
+//! call and the caller knows the previous pose, in which case the one nearer that is kept.
+
+pub use crate::geometry::se3::Pose;
+
+use crate::geometry::camera::Camera;
+use crate::geometry::ippe::{ippe_square, square_object_points};
+use crate::geometry::lm::{refine_pose, reprojection_rms};
+use serde::Serialize;
+
+/// Tunables for [`estimate_marker_pose`].
+#[derive(Clone, Debug)]
+pub struct PoseOptions {
+    /// Refine with Levenberg–Marquardt (in pixels, with distortion). Default true.
+    pub refine: bool,
+    /// LM iteration cap. Default 20 (it converges in 3–6 from an IPPE start).
+    pub max_iterations: usize,
+    /// A pose whose RMS reprojection error (pixels) exceeds this is `flagged`. Default 2.0.
+    pub max_reproj_px: f64,
+    /// Above this `ambiguity` the choice by reprojection error is considered unsafe, and the
+    /// previous pose (when given) decides. Default 0.6.
+    pub ambiguity_threshold: f64,
+    /// Pixel error added to both errors before taking their ratio, so that two solutions both
+    /// fitting within the detector's noise count as ambiguous, and 0/0 is avoided. Default 0.1.
+    pub ambiguity_floor_px: f64,
+}
+
+impl Default for PoseOptions {
+    fn default() -> Self {
+        Self { refine: true, max_iterations: 20, max_reproj_px: 2.0, ambiguity_threshold: 0.6, ambiguity_floor_px: 0.1 }
+    }
+}
+
+/// The pose of one marker in the camera frame.
+#[derive(Clone, Debug, Serialize)]
+pub struct MarkerPose {
+    /// Rotation vector, marker → camera (as `cv::solvePnP`).
+    pub rvec: [f64; 3],
+    /// Marker centre in camera coordinates, in the unit of `length`.
+    pub tvec: [f64; 3],
+    /// The other IPPE solution (after refinement), when it is a distinct minimum.
+    pub alt: Option<([f64; 3], [f64; 3])>,
+    /// RMS reprojection error of the returned pose, pixels.
+    pub reproj_px: f64,
+    /// RMS reprojection error of the alternative, pixels (None with `alt`).
+    pub alt_reproj_px: Option<f64>,
+    /// `(e_best + floor) / (e_alt + floor)` with e = RMS pixel errors of the better and worse
+    /// solutions and floor = `ambiguity_floor_px`: in (0, 1]; near 0 = clearly one solution,
+    /// near 1 = both fit the corners equally well (the mirror ambiguity of a small or face-on
+    /// marker). 0 when only one distinct solution exists.
+    pub ambiguity: f64,
+    /// True when the choice was made by consistency with the previous pose (the errors being
+    /// too close to call); false when made by reprojection error.
+    pub chose_previous_consistent: bool,
+    /// True when the returned pose is not the one with the lower reprojection error.
+    pub swapped: bool,
+    /// Reprojection error above `max_reproj_px`: do not use silently.
+    pub flagged: bool,
+    /// Mean side length of the marker in the image, pixels (a size figure for weighting).
+    pub side_px: f64,
+}
+
+impl MarkerPose {
+    /// The chosen pose (marker → camera).
+    pub fn pose(&self) -> Pose {
+        Pose::from_rvec_tvec(self.rvec, self.tvec)
+    }
+
+    /// The alternative pose, if any.
+    pub fn alt_pose(&self) -> Option<Pose> {
+        self.alt.map(|(r, t)| Pose::from_rvec_tvec(r, t))
+    }
+
+    /// Distance from the camera to the marker centre, |t|.
+    pub fn distance(&self) -> f64 {
+        nalgebra::Vector3::from(self.tvec).norm()
+    }
+}
+
+/// Two refined solutions closer than this (degrees) are the same minimum.
+const SAME_SOLUTION_DEG: f64 = 0.5;
+
+/// Pose of a square marker of side `length` from its four detected corners (pixels, detector
+/// order: top-left, top-right, bottom-right, bottom-left as seen in the marker's canonical
+/// orientation — OpenCV's order). `previous` is the same marker's pose in the previous frame,
+/// used only when the two solutions are ambiguous. None for degenerate corners (collinear,
+/// non-finite) or when no solution puts the marker in front of the camera.
+pub fn estimate_marker_pose(
+    corners: &[[f32; 2]; 4],
+    length: f64,
+    camera: &Camera,
+    opts: &PoseOptions,
+    previous: Option<&Pose>,
+) -> Option<MarkerPose> {
+    let c = corners.map(|p| [p[0] as f64, p[1] as f64]);
+    estimate_marker_pose_f64(&c, length, camera, opts, previous)
+}
+
+/// [`estimate_marker_pose`] for f64 corners.
+pub fn estimate_marker_pose_f64(
+    corners: &[[f64; 2]; 4],
+    length: f64,
+    camera: &Camera,
+    opts: &PoseOptions,
+    previous: Option<&Pose>,
+) -> Option<MarkerPose> {
+    if corners.iter().flatten().any(|v| !v.is_finite()) || !(length > 0.0) {
+        return None;
+    }
+    let normalized = corners.map(|p| camera.undistort_point(p));
+    let sols = ippe_square(&normalized, length)?;
+    let obj = square_object_points(length);
+    let mut cand: Vec<(Pose, f64)> = sols
+        .iter()
+        .map(|s| {
+            if opts.refine {
+                let r = refine_pose(camera, &obj, corners, &s.pose, opts.max_iterations);
+                (r.pose, r.rms_px)
+            } else {
+                (s.pose, reprojection_rms(camera, &s.pose, &obj, corners))
+            }
+        })
+        .filter(|(_, e)| e.is_finite())
+        .collect();
+    if cand.is_empty() {
+        return None;
+    }
+    cand.sort_by(|a, b| a.1.total_cmp(&b.1));
+    if cand.len() == 2 && cand[0].0.rotation_angle_to_deg(&cand[1].0) < SAME_SOLUTION_DEG {
+        cand.truncate(1);
+    }
+    let floor = opts.ambiguity_floor_px.max(0.0);
+    let ambiguity = match cand.get(1) {
+        Some(alt) if alt.1 + floor > 0.0 => (cand[0].1 + floor) / (alt.1 + floor),
+        Some(_) => 1.0,
+        None => 0.0,
+    };
+    let mut chosen = 0;
+    let mut by_previous = false;
+    if let (Some(prev), true) = (previous, cand.len() == 2 && ambiguity > opts.ambiguity_threshold) {
+        by_previous = true;
+        let d0 = prev.rotation_angle_to_deg(&cand[0].0);
+        let d1 = prev.rotation_angle_to_deg(&cand[1].0);
+        if d1 < d0 {
+            chosen = 1;
+        }
+    }
+    let (pose, err) = cand[chosen];
+    let other = cand.get(1 - chosen).filter(|_| cand.len() == 2);
+    let side_px = (0..4)
+        .map(|i| {
+            let (a, b) = (corners[i], corners[(i + 1) % 4]);
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+        })
+        .sum::<f64>()
+        / 4.0;
+    Some(MarkerPose {
+        rvec: pose.rvec(),
+        tvec: pose.tvec(),
+        alt: other.map(|(p, _)| (p.rvec(), p.tvec())),
+        reproj_px: err,
+        alt_reproj_px: other.map(|(_, e)| *e),
+        ambiguity,
+        chose_previous_consistent: by_previous,
+        swapped: chosen == 1,
+        flagged: !(err <= opts.max_reproj_px),
+        side_px,
+    })
+}
+
+/// The marker's corners in its own frame (OpenCV's order), e.g. for drawing or `project_points`.
+pub fn marker_object_points(length: f64) -> [[f64; 3]; 4] {
+    square_object_points(length).map(|v| [v.x, v.y, v.z])
+}
