@@ -10,7 +10,9 @@
 //! x right, y down, z along the optical axis.
 
 use crate::geometry::camera::Camera;
-use crate::geometry::se3::{average_quaternions, euler_from_rotation, rotation_from_euler, EulerOrder, Pose};
+use crate::geometry::se3::{
+    average_quaternions, euler_from_rotation, rotation_from_euler, EulerOrder, Pose,
+};
 use crate::map::MarkerMap;
 use crate::pose::{estimate_marker_pose, MarkerPose, PoseOptions};
 use nalgebra::{Matrix3, Rotation3, Vector3};
@@ -25,7 +27,9 @@ pub struct CameraMount {
 impl Default for CameraMount {
     /// Camera frame = robot frame (positions of the camera itself; heading then uses camera x).
     fn default() -> Self {
-        Self { robot_from_camera: Pose::identity() }
+        Self {
+            robot_from_camera: Pose::identity(),
+        }
     }
 }
 
@@ -36,7 +40,12 @@ impl CameraMount {
         // Columns: camera x (image right) = robot −y, camera y (image down) = robot −z,
         // camera z (optical axis) = robot +x.
         let r = Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
-        Self { robot_from_camera: Pose::new(Rotation3::from_matrix_unchecked(r), Vector3::from(translation)) }
+        Self {
+            robot_from_camera: Pose::new(
+                Rotation3::from_matrix_unchecked(r),
+                Vector3::from(translation),
+            ),
+        }
     }
 
     /// A forward-facing camera additionally turned by roll/pitch/yaw (degrees, about the robot's
@@ -44,14 +53,18 @@ impl CameraMount {
     pub fn forward_facing_rpy_deg(translation: [f64; 3], rpy_deg: [f64; 3]) -> Self {
         let base = Self::forward_facing(translation).robot_from_camera.rotation;
         let turn = rotation_from_euler(rpy_deg.map(f64::to_radians), EulerOrder::RPY);
-        Self { robot_from_camera: Pose::new(turn * base, Vector3::from(translation)) }
+        Self {
+            robot_from_camera: Pose::new(turn * base, Vector3::from(translation)),
+        }
     }
 
     /// A mount given directly as robot ← camera: translation and the camera frame's rotation
     /// in the robot frame as roll/pitch/yaw degrees (fixed x, y, z axes).
     pub fn from_translation_rpy_deg(translation: [f64; 3], rpy_deg: [f64; 3]) -> Self {
         let r = rotation_from_euler(rpy_deg.map(f64::to_radians), EulerOrder::RPY);
-        Self { robot_from_camera: Pose::new(r, Vector3::from(translation)) }
+        Self {
+            robot_from_camera: Pose::new(r, Vector3::from(translation)),
+        }
     }
 }
 
@@ -62,7 +75,9 @@ pub fn camera_in_marker(camera_from_marker: &Pose) -> Vector3<f64> {
 
 /// The robot's pose in the marker frame: marker ← robot.
 pub fn robot_in_marker(camera_from_marker: &Pose, mount: &CameraMount) -> Pose {
-    camera_from_marker.inverse().compose(&mount.robot_from_camera.inverse())
+    camera_from_marker
+        .inverse()
+        .compose(&mount.robot_from_camera.inverse())
 }
 
 /// Which plane the robot drives in, for the planar (x, y, heading) form.
@@ -99,7 +114,12 @@ pub fn planar(frame_from_robot: &Pose, plane: GroundPlane) -> PlanarPose {
         GroundPlane::WallMarker => (p.z, p.x, f.z, f.x),
     };
     let heading = fy.atan2(fx);
-    PlanarPose { x, y, heading, heading_deg: heading.to_degrees() }
+    PlanarPose {
+        x,
+        y,
+        heading,
+        heading_deg: heading.to_degrees(),
+    }
 }
 
 /// A pose written out for JSON: translation, quaternion (w, x, y, z), roll/pitch/yaw degrees
@@ -115,7 +135,11 @@ pub struct PoseRecord {
 impl From<&Pose> for PoseRecord {
     fn from(p: &Pose) -> Self {
         let q = p.quaternion();
-        let q = if q.w < 0.0 { -q.into_inner() } else { q.into_inner() };
+        let q = if q.w < 0.0 {
+            -q.into_inner()
+        } else {
+            q.into_inner()
+        };
         Self {
             translation: p.tvec(),
             quaternion_wxyz: [q.w, q.i, q.j, q.k],
@@ -138,7 +162,11 @@ pub struct MarkerLocation {
 }
 
 /// Localise against one marker (no map).
-pub fn locate_from_marker(marker: &MarkerPose, mount: &CameraMount, plane: GroundPlane) -> MarkerLocation {
+pub fn locate_from_marker(
+    marker: &MarkerPose,
+    mount: &CameraMount,
+    plane: GroundPlane,
+) -> MarkerLocation {
     let cm = marker.pose();
     let robot = robot_in_marker(&cm, mount);
     MarkerLocation {
@@ -259,8 +287,15 @@ pub fn locate_in_map(
             notes.push(format!("marker {id}: not in the map, ignored"));
             continue;
         };
-        let expected = previous.map(|w| m.world_from_marker.inverse().compose(w).compose(&mount.robot_from_camera).inverse());
-        let Some(mp) = estimate_marker_pose(corners, length, camera, &opts.pose, expected.as_ref()) else {
+        let expected = previous.map(|w| {
+            m.world_from_marker
+                .inverse()
+                .compose(w)
+                .compose(&mount.robot_from_camera)
+                .inverse()
+        });
+        let Some(mp) = estimate_marker_pose(corners, length, camera, &opts.pose, expected.as_ref())
+        else {
             notes.push(format!("marker {id}: no pose (degenerate corners)"));
             continue;
         };
@@ -271,12 +306,22 @@ pub fn locate_in_map(
             ));
             continue;
         }
-        let to_world = |cm: Pose| m.world_from_marker.compose(&cm.inverse()).compose(&camera_from_robot);
+        let to_world = |cm: Pose| {
+            m.world_from_marker
+                .compose(&cm.inverse())
+                .compose(&camera_from_robot)
+        };
         let world = to_world(mp.pose());
         let alt_world = mp.alt_pose().map(to_world);
         let e = mp.reproj_px.max(opts.weight_floor_px);
         let weight = mp.side_px * mp.side_px / (e * e);
-        cands.push(Candidate { id: *id, marker: mp, world, alt_world, weight });
+        cands.push(Candidate {
+            id: *id,
+            marker: mp,
+            world,
+            alt_world,
+            weight,
+        });
     }
     fuse(cands, opts, notes)
 }
@@ -336,11 +381,19 @@ fn fuse(mut cands: Vec<Candidate>, opts: &LocateOptions, mut notes: Vec<String>)
         }
         centre = robust_centre(&cands.iter().map(|c| c.world).collect::<Vec<_>>());
     }
-    let dev_m: Vec<f64> = cands.iter().map(|c| (c.world.translation - centre.translation).norm()).collect();
-    let dev_deg: Vec<f64> = cands.iter().map(|c| c.world.rotation_angle_to_deg(&centre)).collect();
+    let dev_m: Vec<f64> = cands
+        .iter()
+        .map(|c| (c.world.translation - centre.translation).norm())
+        .collect();
+    let dev_deg: Vec<f64> = cands
+        .iter()
+        .map(|c| c.world.rotation_angle_to_deg(&centre))
+        .collect();
     if n >= 3 {
         let gate_p = pos_floor.max(opts.gate_sigmas * 1.4826 * median(&mut dev_m.clone()));
-        let gate_r = opts.min_rotation_gate_deg.max(opts.gate_sigmas * 1.4826 * median(&mut dev_deg.clone()));
+        let gate_r = opts
+            .min_rotation_gate_deg
+            .max(opts.gate_sigmas * 1.4826 * median(&mut dev_deg.clone()));
         for i in 0..n {
             if dev_m[i] > gate_p || dev_deg[i] > gate_r {
                 used[i] = false;
@@ -354,7 +407,11 @@ fn fuse(mut cands: Vec<Candidate>, opts: &LocateOptions, mut notes: Vec<String>)
         let d = (cands[0].world.translation - cands[1].world.translation).norm();
         let a = cands[0].world.rotation_angle_to_deg(&cands[1].world);
         if d > 2.0 * pos_floor || a > 2.0 * opts.min_rotation_gate_deg {
-            let drop = if cands[0].weight >= cands[1].weight { 1 } else { 0 };
+            let drop = if cands[0].weight >= cands[1].weight {
+                1
+            } else {
+                0
+            };
             used[drop] = false;
             notes.push(format!(
                 "markers {} and {} disagree by {d:.3} m / {a:.1}°; kept the better-measured marker {}",
@@ -369,19 +426,34 @@ fn fuse(mut cands: Vec<Candidate>, opts: &LocateOptions, mut notes: Vec<String>)
         None
     } else {
         let wsum: f64 = kept.iter().map(|&i| cands[i].weight).sum();
-        let t = kept.iter().map(|&i| cands[i].world.translation * cands[i].weight).sum::<Vector3<f64>>() / wsum;
+        let t = kept
+            .iter()
+            .map(|&i| cands[i].world.translation * cands[i].weight)
+            .sum::<Vector3<f64>>()
+            / wsum;
         let qs: Vec<_> = kept.iter().map(|&i| cands[i].world.quaternion()).collect();
         let ws: Vec<_> = kept.iter().map(|&i| cands[i].weight).collect();
         average_quaternions(&qs, &ws).map(|q| Pose::new(q.to_rotation_matrix(), t))
     };
-    let mut quality = FusionQuality { used: kept.len(), rejected: n - kept.len(), ..Default::default() };
+    let mut quality = FusionQuality {
+        used: kept.len(),
+        rejected: n - kept.len(),
+        ..Default::default()
+    };
     if let Some(p) = &robot_pose {
         let wsum: f64 = kept.iter().map(|&i| cands[i].weight).sum();
-        let var_p: f64 = kept.iter().map(|&i| cands[i].weight * (cands[i].world.translation - p.translation).norm_squared()).sum();
-        let var_r: f64 = kept.iter().map(|&i| cands[i].weight * cands[i].world.rotation_angle_to_deg(p).powi(2)).sum();
+        let var_p: f64 = kept
+            .iter()
+            .map(|&i| cands[i].weight * (cands[i].world.translation - p.translation).norm_squared())
+            .sum();
+        let var_r: f64 = kept
+            .iter()
+            .map(|&i| cands[i].weight * cands[i].world.rotation_angle_to_deg(p).powi(2))
+            .sum();
         quality.position_spread_m = (var_p / wsum).sqrt();
         quality.rotation_spread_deg = (var_r / wsum).sqrt();
-        quality.mean_reproj_px = kept.iter().map(|&i| cands[i].marker.reproj_px).sum::<f64>() / kept.len() as f64;
+        quality.mean_reproj_px =
+            kept.iter().map(|&i| cands[i].marker.reproj_px).sum::<f64>() / kept.len() as f64;
         let fit = 1.0 / (1.0 + quality.mean_reproj_px.powi(2));
         let support = 1.0 - 0.5f64.powi(kept.len() as i32);
         let consistency = kept.len() as f64 / n as f64;

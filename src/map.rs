@@ -62,25 +62,36 @@ impl MarkerMap {
     pub fn load(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| anyhow::anyhow!("{}: cannot read marker map: {e}", path.display()))?;
-        let is_json = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) || text.trim_start().starts_with('{');
-        let r = if is_json { Self::from_json_str(&text) } else { Self::from_toml_str(&text) };
+        let is_json = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("json"))
+            || text.trim_start().starts_with('{');
+        let r = if is_json {
+            Self::from_json_str(&text)
+        } else {
+            Self::from_toml_str(&text)
+        };
         r.map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
     }
 
     pub fn from_toml_str(text: &str) -> Result<Self, String> {
-        let raw: RawMap = toml::from_str(text).map_err(|e| format!("not a valid marker map (TOML): {e}"))?;
+        let raw: RawMap =
+            toml::from_str(text).map_err(|e| format!("not a valid marker map (TOML): {e}"))?;
         Self::from_raw(raw)
     }
 
     pub fn from_json_str(text: &str) -> Result<Self, String> {
-        let raw: RawMap = serde_json::from_str(text).map_err(|e| format!("not a valid marker map (JSON): {e}"))?;
+        let raw: RawMap = serde_json::from_str(text)
+            .map_err(|e| format!("not a valid marker map (JSON): {e}"))?;
         Self::from_raw(raw)
     }
 
     fn from_raw(raw: RawMap) -> Result<Self, String> {
         if let Some(l) = raw.default_length {
             if !(l > 0.0 && l.is_finite()) {
-                return Err(format!("default_length: must be a positive length, got {l}"));
+                return Err(format!(
+                    "default_length: must be a positive length, got {l}"
+                ));
             }
         }
         let mut markers = BTreeMap::new();
@@ -116,16 +127,30 @@ impl MarkerMap {
                     return Err(at(format!("length: must be a positive length, got {l}")));
                 }
             } else if raw.default_length.is_none() {
-                return Err(at("no length: give this marker a length or the map a default_length".into()));
+                return Err(at(
+                    "no length: give this marker a length or the map a default_length".into(),
+                ));
             }
-            if markers.insert(id, MappedMarker { world_from_marker: Pose::new(rotation, Vector3::from(m.position)), length: m.length }).is_some() {
+            if markers
+                .insert(
+                    id,
+                    MappedMarker {
+                        world_from_marker: Pose::new(rotation, Vector3::from(m.position)),
+                        length: m.length,
+                    },
+                )
+                .is_some()
+            {
                 return Err(at(format!("marker {id} is listed twice")));
             }
         }
         if markers.is_empty() {
             return Err("the map has no markers (expected [markers.<id>] tables)".into());
         }
-        Ok(Self { default_length: raw.default_length, markers })
+        Ok(Self {
+            default_length: raw.default_length,
+            markers,
+        })
     }
 
     pub fn get(&self, id: u32) -> Option<&MappedMarker> {
@@ -134,7 +159,9 @@ impl MarkerMap {
 
     /// Side length of marker `id` (its own or the default); None when the id is not mapped.
     pub fn length_for(&self, id: u32) -> Option<f64> {
-        self.markers.get(&id).and_then(|m| m.length.or(self.default_length))
+        self.markers
+            .get(&id)
+            .and_then(|m| m.length.or(self.default_length))
     }
 }
 
@@ -162,18 +189,31 @@ mod tests {
 
     #[test]
     fn bad_maps_name_the_key() {
-        let e = MarkerMap::from_toml_str("[markers.x]\nposition=[0,0,0]\nrpy_deg=[0,0,0]\nlength=1\n").unwrap_err();
+        let e =
+            MarkerMap::from_toml_str("[markers.x]\nposition=[0,0,0]\nrpy_deg=[0,0,0]\nlength=1\n")
+                .unwrap_err();
         assert!(e.contains("markers.x") && e.contains("id"), "{e}");
-        let e = MarkerMap::from_toml_str("[markers.3]\nposition=[0,0,0]\nrpy_deg=[0,0,0]\n").unwrap_err();
+        let e = MarkerMap::from_toml_str("[markers.3]\nposition=[0,0,0]\nrpy_deg=[0,0,0]\n")
+            .unwrap_err();
         assert!(e.contains("markers.3") && e.contains("length"), "{e}");
         let e = MarkerMap::from_toml_str("[markers.3]\nposition=[0,0,0]\nlength=1\n").unwrap_err();
         assert!(e.contains("markers.3") && e.contains("rotation"), "{e}");
-        let e = MarkerMap::from_toml_str("[markers.3]\nposition=[0,0,0]\nquaternion=[2,0,0,0]\nlength=1\n").unwrap_err();
+        let e = MarkerMap::from_toml_str(
+            "[markers.3]\nposition=[0,0,0]\nquaternion=[2,0,0,0]\nlength=1\n",
+        )
+        .unwrap_err();
         assert!(e.contains("quaternion") && e.contains("norm"), "{e}");
-        let e = MarkerMap::from_toml_str("[markers.3]\npositon=[0,0,0]\nrpy_deg=[0,0,0]\nlength=1\n").unwrap_err();
+        let e =
+            MarkerMap::from_toml_str("[markers.3]\npositon=[0,0,0]\nrpy_deg=[0,0,0]\nlength=1\n")
+                .unwrap_err();
         assert!(e.contains("positon") && e.contains("line"), "{e}");
-        let e = MarkerMap::from_json_str(r#"{"markers": {"3": {"position": [0, 0], "rpy_deg": [0,0,0], "length": 1}}}"#).unwrap_err();
+        let e = MarkerMap::from_json_str(
+            r#"{"markers": {"3": {"position": [0, 0], "rpy_deg": [0,0,0], "length": 1}}}"#,
+        )
+        .unwrap_err();
         assert!(e.contains("line"), "{e}");
-        assert!(MarkerMap::from_toml_str("default_length = 0.1\n").unwrap_err().contains("no markers"));
+        assert!(MarkerMap::from_toml_str("default_length = 0.1\n")
+            .unwrap_err()
+            .contains("no markers"));
     }
 }

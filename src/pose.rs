@@ -32,7 +32,13 @@ pub struct PoseOptions {
 
 impl Default for PoseOptions {
     fn default() -> Self {
-        Self { refine: true, max_iterations: 20, max_reproj_px: 2.0, ambiguity_threshold: 0.6, ambiguity_floor_px: 0.1 }
+        Self {
+            refine: true,
+            max_iterations: 20,
+            max_reproj_px: 2.0,
+            ambiguity_threshold: 0.6,
+            ambiguity_floor_px: 0.1,
+        }
     }
 }
 
@@ -43,11 +49,12 @@ pub struct MarkerPose {
     pub rvec: [f64; 3],
     /// Marker centre in camera coordinates, in the unit of `length`.
     pub tvec: [f64; 3],
-    /// The other IPPE solution (after refinement), when it is a distinct minimum.
+    /// The other IPPE solution, when it is a distinct minimum. Refined like the chosen one
+    /// unless it was clear-cut worse (ambiguity < 0.1 before refinement), then IPPE's own.
     pub alt: Option<([f64; 3], [f64; 3])>,
     /// RMS reprojection error of the returned pose, pixels.
     pub reproj_px: f64,
-    /// RMS reprojection error of the alternative, pixels (None with `alt`).
+    /// RMS reprojection error of `alt`, pixels (None with `alt`).
     pub alt_reproj_px: Option<f64>,
     /// `(e_best + floor) / (e_alt + floor)` with e = RMS pixel errors of the better and worse
     /// solutions and floor = `ambiguity_floor_px`: in (0, 1]; near 0 = clearly one solution,
@@ -85,6 +92,9 @@ impl MarkerPose {
 /// Two refined solutions closer than this (degrees) are the same minimum.
 const SAME_SOLUTION_DEG: f64 = 0.5;
 
+/// See [`estimate_marker_pose_f64`]: below this unrefined ambiguity the alternative is not refined.
+const SKIP_ALT_RATIO: f64 = 0.1;
+
 /// Pose of a square marker of side `length` from its four detected corners (pixels, detector
 /// order: top-left, top-right, bottom-right, bottom-left as seen in the marker's canonical
 /// orientation — OpenCV's order). `previous` is the same marker's pose in the previous frame,
@@ -115,16 +125,26 @@ pub fn estimate_marker_pose_f64(
     let normalized = corners.map(|p| camera.undistort_point(p));
     let sols = ippe_square(&normalized, length)?;
     let obj = square_object_points(length);
-    let mut cand: Vec<(Pose, f64)> = sols
-        .iter()
-        .map(|s| {
-            if opts.refine {
-                let r = refine_pose(camera, &obj, corners, &s.pose, opts.max_iterations);
-                (r.pose, r.rms_px)
-            } else {
-                (s.pose, reprojection_rms(camera, &s.pose, &obj, corners))
-            }
-        })
+    let floor = opts.ambiguity_floor_px.max(0.0);
+    let refine = |p: &Pose| {
+        let r = refine_pose(camera, &obj, corners, p, opts.max_iterations);
+        (r.pose, r.rms_px)
+    };
+    let unrefined = |p: &Pose| (*p, reprojection_rms(camera, p, &obj, corners));
+    let best = if opts.refine {
+        refine(&sols[0].pose)
+    } else {
+        unrefined(&sols[0].pose)
+    };
+    // The second solution is refined only when it could matter: when, before refinement, it is
+    // already within SKIP_ALT_RATIO of the best (refinement only lowers its error a little —
+    // it sits near a local minimum already). Saves half the time for clear-cut markers.
+    let mut alt = unrefined(&sols[1].pose);
+    if opts.refine && alt.1.is_finite() && (best.1 + floor) / (alt.1 + floor) > SKIP_ALT_RATIO {
+        alt = refine(&sols[1].pose);
+    }
+    let mut cand: Vec<(Pose, f64)> = [best, alt]
+        .into_iter()
         .filter(|(_, e)| e.is_finite())
         .collect();
     if cand.is_empty() {
@@ -134,7 +154,6 @@ pub fn estimate_marker_pose_f64(
     if cand.len() == 2 && cand[0].0.rotation_angle_to_deg(&cand[1].0) < SAME_SOLUTION_DEG {
         cand.truncate(1);
     }
-    let floor = opts.ambiguity_floor_px.max(0.0);
     let ambiguity = match cand.get(1) {
         Some(alt) if alt.1 + floor > 0.0 => (cand[0].1 + floor) / (alt.1 + floor),
         Some(_) => 1.0,
@@ -142,7 +161,10 @@ pub fn estimate_marker_pose_f64(
     };
     let mut chosen = 0;
     let mut by_previous = false;
-    if let (Some(prev), true) = (previous, cand.len() == 2 && ambiguity > opts.ambiguity_threshold) {
+    if let (Some(prev), true) = (
+        previous,
+        cand.len() == 2 && ambiguity > opts.ambiguity_threshold,
+    ) {
         by_previous = true;
         let d0 = prev.rotation_angle_to_deg(&cand[0].0);
         let d1 = prev.rotation_angle_to_deg(&cand[1].0);

@@ -2,7 +2,9 @@
 //! OpenCV tutorial's files in ../shared (skipped when absent), ROS camera_info, round trips,
 //! and errors that name the file, key and line.
 
-use markerloc::geometry::camera_file::{load_camera_with_format, parse_camera, to_opencv_yaml, to_ros_yaml};
+use markerloc::geometry::camera_file::{
+    load_camera_with_format, parse_camera, to_opencv_yaml, to_ros_yaml,
+};
 use markerloc::geometry::{load_camera, Camera, CameraFileFormat};
 use std::path::{Path, PathBuf};
 
@@ -11,24 +13,39 @@ fn manifest() -> &'static Path {
 }
 
 fn shared() -> PathBuf {
-    std::env::var_os("MARKERLOC_SHARED").map(PathBuf::from).unwrap_or_else(|| manifest().join("../shared"))
+    std::env::var_os("MARKERLOC_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| manifest().join("../shared"))
 }
 
 #[test]
 fn reads_files_written_by_cv2_filestorage() {
-    let (c, f) = load_camera_with_format(&manifest().join("tests/fixtures/camera_cv2_calibration.yml")).unwrap();
+    let (c, f) =
+        load_camera_with_format(&manifest().join("tests/fixtures/camera_cv2_calibration.yml"))
+            .unwrap();
     assert_eq!(f, CameraFileFormat::OpenCv);
-    assert_eq!((c.width, c.height, c.fx, c.fy, c.cx, c.cy), (640, 480, 612.5, 611.75, 321.25, 239.5));
+    assert_eq!(
+        (c.width, c.height, c.fx, c.fy, c.cx, c.cy),
+        (640, 480, 612.5, 611.75, 321.25, 239.5)
+    );
     assert_eq!(c.dist_coeffs(), &[0.1, -0.25, 0.001, -0.002, 0.05]);
-    let c = load_camera(&manifest().join("tests/fixtures/camera_cv2_samples_rational.yml")).unwrap();
+    let c =
+        load_camera(&manifest().join("tests/fixtures/camera_cv2_samples_rational.yml")).unwrap();
     assert_eq!((c.width, c.height), (1280, 960));
-    assert_eq!(c.dist_coeffs(), &[0.12, -0.31, 0.0004, -0.0006, 0.08, 0.02, -0.05, 0.11]);
+    assert_eq!(
+        c.dist_coeffs(),
+        &[0.12, -0.31, 0.0004, -0.0006, 0.08, 0.02, -0.05, 0.11]
+    );
 }
 
 #[test]
 fn reads_the_shipped_webcam_calibration() {
-    let c = load_camera(&manifest().join("data/cameras/creative_live_cam_sync_hd_640x480.yml")).unwrap();
-    assert_eq!((c.width, c.height, c.fx, c.fy, c.cx, c.cy), (640, 480, 613.57, 612.72, 323.63, 236.86));
+    let c = load_camera(&manifest().join("data/cameras/creative_live_cam_sync_hd_640x480.yml"))
+        .unwrap();
+    assert_eq!(
+        (c.width, c.height, c.fx, c.fy, c.cx, c.cy),
+        (640, 480, 613.57, 612.72, 323.63, 236.86)
+    );
     assert_eq!(c.dist_coeffs(), &[0.220, -1.59, -1.16e-3, -1.87e-3, 3.75]);
 }
 
@@ -55,7 +72,10 @@ fn ros_camera_info_is_detected_and_read() {
                 rectification_matrix:\n  rows: 3\n  cols: 3\n  data: [1, 0, 0, 0, 1, 0, 0, 0, 1]\n";
     let (c, f) = parse_camera(text).unwrap();
     assert_eq!(f, CameraFileFormat::Ros);
-    assert_eq!((c.width, c.fx, c.cy, c.dist_len, c.dist[7]), (1280, 900.5, 360.5, 8, 0.04));
+    assert_eq!(
+        (c.width, c.fx, c.cy, c.dist_len, c.dist[7]),
+        (1280, 900.5, 360.5, 8, 0.04)
+    );
     let bad = text.replace("rational_polynomial", "equidistant");
     assert!(parse_camera(&bad).unwrap_err().contains("distortion_model"));
     let bad = text.replace("rational_polynomial", "plumb_bob");
@@ -64,7 +84,12 @@ fn ros_camera_info_is_detected_and_read() {
 
 #[test]
 fn write_then_read_is_exact_in_both_formats() {
-    for dist in [vec![], vec![0.1, -0.2, 1e-3, -2e-3], vec![0.21, -1.59, -1.16e-3, -1.87e-3, 3.75], vec![0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 1.0 / 3.0]] {
+    for dist in [
+        vec![],
+        vec![0.1, -0.2, 1e-3, -2e-3],
+        vec![0.21, -1.59, -1.16e-3, -1.87e-3, 3.75],
+        vec![0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 1.0 / 3.0],
+    ] {
         let c = Camera::new(640, 480, 613.5712345678901, 612.72, 323.63, 236.86, &dist).unwrap();
         let (o, f) = parse_camera(&to_opencv_yaml(&c)).unwrap();
         assert_eq!(f, CameraFileFormat::OpenCv);
@@ -72,7 +97,10 @@ fn write_then_read_is_exact_in_both_formats() {
         let (r, f) = parse_camera(&to_ros_yaml(&c, "cam")).unwrap();
         assert_eq!(f, CameraFileFormat::Ros);
         // ROS always has 5 or 8 coefficients: missing ones are written as zeros.
-        assert_eq!((r.fx, r.fy, r.cx, r.cy, r.dist), (c.fx, c.fy, c.cx, c.cy, c.dist));
+        assert_eq!(
+            (r.fx, r.fy, r.cx, r.cy, r.dist),
+            (c.fx, c.fy, c.cx, c.cy, c.dist)
+        );
     }
 }
 
@@ -80,14 +108,34 @@ fn write_then_read_is_exact_in_both_formats() {
 fn bad_files_say_file_key_line_and_expectation() {
     let dir = std::env::temp_dir().join(format!("markerloc-camfile-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let good = std::fs::read_to_string(manifest().join("tests/fixtures/camera_cv2_calibration.yml")).unwrap();
+    let good =
+        std::fs::read_to_string(manifest().join("tests/fixtures/camera_cv2_calibration.yml"))
+            .unwrap();
     let cases = [
-        (good.replace("rows: 3", "rows: three"), ["camera_matrix.rows", "line 6", "whole number"]),
-        (good.replace("612.5,", "6x2.5,"), ["camera_matrix.data", "line 9", "not a number"]),
-        (good.replace("cols: 5", "cols: 6"), ["distortion_coefficients.data", "1x6", "5 values"]),
-        (good.replace("camera_matrix", "K"), ["camera_matrix", "cameraMatrix", "expected"]),
-        (good.replace("image_width: 640", "image_width: wide"), ["image_width", "line 3", "whole number"]),
-        (good.replace("0., 0., 1. ]", "0., 0., 2. ]"), ["camera_matrix", "line 5", "[fx 0 cx"]),
+        (
+            good.replace("rows: 3", "rows: three"),
+            ["camera_matrix.rows", "line 6", "whole number"],
+        ),
+        (
+            good.replace("612.5,", "6x2.5,"),
+            ["camera_matrix.data", "line 9", "not a number"],
+        ),
+        (
+            good.replace("cols: 5", "cols: 6"),
+            ["distortion_coefficients.data", "1x6", "5 values"],
+        ),
+        (
+            good.replace("camera_matrix", "K"),
+            ["camera_matrix", "cameraMatrix", "expected"],
+        ),
+        (
+            good.replace("image_width: 640", "image_width: wide"),
+            ["image_width", "line 3", "whole number"],
+        ),
+        (
+            good.replace("0., 0., 1. ]", "0., 0., 2. ]"),
+            ["camera_matrix", "line 5", "[fx 0 cx"],
+        ),
     ];
     for (i, (text, want)) in cases.iter().enumerate() {
         let p = dir.join(format!("bad{i}.yml"));
@@ -99,6 +147,9 @@ fn bad_files_say_file_key_line_and_expectation() {
         }
     }
     let e = format!("{:#}", load_camera(&dir.join("missing.yml")).unwrap_err());
-    assert!(e.contains("missing.yml") && e.contains("cannot read"), "{e}");
+    assert!(
+        e.contains("missing.yml") && e.contains("cannot read"),
+        "{e}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

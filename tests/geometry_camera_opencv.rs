@@ -18,7 +18,16 @@ struct Cam {
 
 impl Cam {
     fn camera(&self) -> Camera {
-        Camera::new(self.width, self.height, self.fx, self.fy, self.cx, self.cy, &self.dist).unwrap()
+        Camera::new(
+            self.width,
+            self.height,
+            self.fx,
+            self.fy,
+            self.cx,
+            self.cy,
+            &self.dist,
+        )
+        .unwrap()
     }
 }
 
@@ -40,7 +49,9 @@ struct Und {
 }
 
 fn fixture<T: for<'de> Deserialize<'de>>(name: &str) -> T {
-    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name);
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name);
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
 
@@ -70,7 +81,8 @@ fn undistort_matches_opencv_default_and_converged_to_1e6_px() {
         let cam = c.camera.camera();
         for ((px, d), v) in c.pixels.iter().zip(&c.opencv_default).zip(&c.converged) {
             // Compare in pixels: normalized differences scaled by the focal lengths.
-            let dpx = |a: [f64; 2], b: &[f64; 2]| ((a[0] - b[0]) * cam.fx).hypot((a[1] - b[1]) * cam.fy);
+            let dpx =
+                |a: [f64; 2], b: &[f64; 2]| ((a[0] - b[0]) * cam.fx).hypot((a[1] - b[1]) * cam.fy);
             worst_def = worst_def.max(dpx(cam.undistort_point_opencv(*px), d));
             worst_conv = worst_conv.max(dpx(cam.undistort_point(*px), v));
             worst_gap = worst_gap.max(dpx(cam.undistort_point_opencv(*px), v));

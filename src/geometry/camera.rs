@@ -30,14 +30,24 @@ pub const OPENCV_UNDISTORT_ITERATIONS: usize = 5;
 impl Camera {
     /// A camera from intrinsics and 0, 4, 5 or 8 distortion coefficients (OpenCV's order).
     /// Longer vectors are accepted when the extra (thin-prism / tilt) terms are all zero.
-    pub fn new(width: u32, height: u32, fx: f64, fy: f64, cx: f64, cy: f64, dist: &[f64]) -> Result<Self, String> {
+    pub fn new(
+        width: u32,
+        height: u32,
+        fx: f64,
+        fy: f64,
+        cx: f64,
+        cy: f64,
+        dist: &[f64],
+    ) -> Result<Self, String> {
         for (name, v) in [("fx", fx), ("fy", fy), ("cx", cx), ("cy", cy)] {
             if !v.is_finite() {
                 return Err(format!("{name} must be a finite number (got {v})"));
             }
         }
         if fx <= 0.0 || fy <= 0.0 {
-            return Err(format!("focal lengths must be positive (got fx {fx}, fy {fy})"));
+            return Err(format!(
+                "focal lengths must be positive (got fx {fx}, fy {fy})"
+            ));
         }
         if let Some(v) = dist.iter().find(|v| !v.is_finite()) {
             return Err(format!("distortion coefficients must be finite (got {v})"));
@@ -54,7 +64,16 @@ impl Camera {
         };
         let mut d = [0.0; 8];
         d[..dist_len].copy_from_slice(&dist[..dist_len]);
-        Ok(Self { width, height, fx, fy, cx, cy, dist: d, dist_len })
+        Ok(Self {
+            width,
+            height,
+            fx,
+            fy,
+            cx,
+            cy,
+            dist: d,
+            dist_len,
+        })
     }
 
     /// The distortion coefficients as the calibration gave them.
@@ -72,7 +91,10 @@ impl Camera {
         let a1 = 2.0 * x * y;
         let a2 = r2 + 2.0 * x * x;
         let a3 = r2 + 2.0 * y * y;
-        (x * radial + p1 * a1 + p2 * a2, y * radial + p1 * a3 + p2 * a1)
+        (
+            x * radial + p1 * a1 + p2 * a2,
+            y * radial + p1 * a3 + p2 * a1,
+        )
     }
 
     /// Distortion and its 2×2 Jacobian with respect to the normalized point.
@@ -110,13 +132,24 @@ impl Camera {
         let ((xd, yd), jd) = self.distort_with_jacobian(x, y);
         let jn = Matrix2x3::new(iz, 0.0, -x * iz, 0.0, iz, -y * iz);
         let jf = Matrix2::new(self.fx, 0.0, 0.0, self.fy);
-        ([self.fx * xd + self.cx, self.fy * yd + self.cy], jf * jd * jn)
+        (
+            [self.fx * xd + self.cx, self.fy * yd + self.cy],
+            jf * jd * jn,
+        )
     }
 
     /// `cv::projectPoints(object_points, rvec, tvec, K, dist)`.
-    pub fn project_points(&self, rvec: [f64; 3], tvec: [f64; 3], object_points: &[[f64; 3]]) -> Vec<[f64; 2]> {
+    pub fn project_points(
+        &self,
+        rvec: [f64; 3],
+        tvec: [f64; 3],
+        object_points: &[[f64; 3]],
+    ) -> Vec<[f64; 2]> {
         let pose = Pose::from_rvec_tvec(rvec, tvec);
-        object_points.iter().map(|p| self.project(&pose.transform_point(&Vector3::from(*p)))).collect()
+        object_points
+            .iter()
+            .map(|p| self.project(&pose.transform_point(&Vector3::from(*p))))
+            .collect()
     }
 
     /// Pixel → normalized point exactly as `cv::undistortPoints` with its default criteria
@@ -137,7 +170,8 @@ impl Camera {
         }
         for _ in 0..iterations {
             let r2 = x * x + y * y;
-            let icdist = (1.0 + ((k6 * r2 + k5) * r2 + k4) * r2) / (1.0 + ((k3 * r2 + k2) * r2 + k1) * r2);
+            let icdist =
+                (1.0 + ((k6 * r2 + k5) * r2 + k4) * r2) / (1.0 + ((k3 * r2 + k2) * r2 + k1) * r2);
             if icdist < 0.0 {
                 // OpenCV's guard: the model has folded over; give up on this point.
                 return [x0, y0];
@@ -161,7 +195,8 @@ impl Camera {
             return [xt, yt];
         }
         let [mut x, mut y] = self.undistort_point_iter(pixel, 3);
-        for _ in 0..30 {
+        let mut last = f64::INFINITY;
+        for _ in 0..20 {
             let ((xd, yd), j) = self.distort_with_jacobian(x, y);
             let r = Vector2::new(xd - xt, yd - yt);
             let Some(inv) = j.try_inverse() else { break };
@@ -169,9 +204,15 @@ impl Camera {
             if !step.x.is_finite() || !step.y.is_finite() {
                 break;
             }
+            let size = step.norm();
+            if size >= last {
+                // Newton has stalled at rounding level (or is diverging): keep the better point.
+                break;
+            }
             x -= step.x;
             y -= step.y;
-            if step.norm() <= 1e-16 * (1.0 + x.abs() + y.abs()) {
+            last = size;
+            if size <= 1e-15 * (1.0 + x.abs() + y.abs()) {
                 break;
             }
         }
@@ -186,7 +227,9 @@ impl Camera {
             return Err("the calibration does not record its image size (image_width/image_height), so it cannot be scaled".into());
         }
         if width == 0 || height == 0 {
-            return Err(format!("cannot scale a calibration to a {width}x{height} image"));
+            return Err(format!(
+                "cannot scale a calibration to a {width}x{height} image"
+            ));
         }
         if (width, height) == (self.width, self.height) {
             return Ok(self.clone());
@@ -230,7 +273,16 @@ mod tests {
     use super::*;
 
     fn cam() -> Camera {
-        Camera::new(640, 480, 613.57, 612.72, 323.63, 236.86, &[0.220, -1.59, -1.16e-3, -1.87e-3, 3.75]).unwrap()
+        Camera::new(
+            640,
+            480,
+            613.57,
+            612.72,
+            323.63,
+            236.86,
+            &[0.220, -1.59, -1.16e-3, -1.87e-3, 3.75],
+        )
+        .unwrap()
     }
 
     #[test]
@@ -247,7 +299,11 @@ mod tests {
             let b = c.project(&(p - dp));
             for r in 0..2 {
                 let fd = (a[r] - b[r]) / 2e-6;
-                assert!((fd - j[(r, k)]).abs() < 1e-4 * (1.0 + fd.abs()), "{r},{k}: {fd} vs {}", j[(r, k)]);
+                assert!(
+                    (fd - j[(r, k)]).abs() < 1e-4 * (1.0 + fd.abs()),
+                    "{r},{k}: {fd} vs {}",
+                    j[(r, k)]
+                );
             }
         }
     }
@@ -259,7 +315,10 @@ mod tests {
             for x in (0..640).step_by(40) {
                 let n = c.undistort_point([x as f64, y as f64]);
                 let p = c.project(&Vector3::new(n[0], n[1], 1.0));
-                assert!((p[0] - x as f64).abs() < 1e-9 && (p[1] - y as f64).abs() < 1e-9, "{x},{y} -> {p:?}");
+                assert!(
+                    (p[0] - x as f64).abs() < 1e-9 && (p[1] - y as f64).abs() < 1e-9,
+                    "{x},{y} -> {p:?}"
+                );
             }
         }
     }
@@ -273,10 +332,16 @@ mod tests {
         // A ray hits the same physical place: pixel edge −0.5 maps to −0.5.
         let n = Vector3::new(0.1, -0.05, 1.0);
         let (a, b) = (c.project(&n), s.project(&n));
-        assert!(((a[0] + 0.5) * 2.0 - 0.5 - b[0]).abs() < 1e-9 && ((a[1] + 0.5) * 2.0 - 0.5 - b[1]).abs() < 1e-9);
+        assert!(
+            ((a[0] + 0.5) * 2.0 - 0.5 - b[0]).abs() < 1e-9
+                && ((a[1] + 0.5) * 2.0 - 0.5 - b[1]).abs() < 1e-9
+        );
         let e = c.scaled_to(1280, 720).unwrap_err();
         assert!(e.contains("aspect ratio"), "{e}");
-        assert!(Camera::new(0, 0, 1.0, 1.0, 0.0, 0.0, &[]).unwrap().scaled_to(10, 10).is_err());
+        assert!(Camera::new(0, 0, 1.0, 1.0, 0.0, 0.0, &[])
+            .unwrap()
+            .scaled_to(10, 10)
+            .is_err());
         assert!(Camera::new(1, 1, 1.0, 1.0, 0.0, 0.0, &[0.0; 6]).is_err());
     }
 }

@@ -33,7 +33,8 @@ pub fn save_camera(path: &Path, camera: &Camera, format: CameraFileFormat) -> an
         CameraFileFormat::OpenCv => to_opencv_yaml(camera),
         CameraFileFormat::Ros => to_ros_yaml(camera, "camera"),
     };
-    std::fs::write(path, text).map_err(|e| anyhow::anyhow!("{}: cannot write camera calibration: {e}", path.display()))
+    std::fs::write(path, text)
+        .map_err(|e| anyhow::anyhow!("{}: cannot write camera calibration: {e}", path.display()))
 }
 
 const K_KEYS: [&str; 2] = ["camera_matrix", "cameraMatrix"];
@@ -53,7 +54,12 @@ pub fn parse_camera(text: &str) -> Result<(Camera, CameraFileFormat), String> {
         || (k_node.tag.is_none() && k_node.get("dt").is_none() && root.get("camera_name").is_some())
     {
         CameraFileFormat::Ros
-    } else if k_node.tag.as_deref().is_some_and(|t| t.contains("opencv-matrix")) || k_node.get("dt").is_some() {
+    } else if k_node
+        .tag
+        .as_deref()
+        .is_some_and(|t| t.contains("opencv-matrix"))
+        || k_node.get("dt").is_some()
+    {
         CameraFileFormat::OpenCv
     } else {
         // A bare {rows, cols, data} matrix without ROS's distortion_model: ROS layout minus a key.
@@ -61,11 +67,17 @@ pub fn parse_camera(text: &str) -> Result<(Camera, CameraFileFormat), String> {
     };
     let k = read_matrix(k_key, k_node, format)?;
     if k.rows * k.cols != 9 || k.rows != 3 {
-        return Err(format!("'{k_key}' (line {}): expected a 3x3 matrix, got {}x{}", k_node.line, k.rows, k.cols));
+        return Err(format!(
+            "'{k_key}' (line {}): expected a 3x3 matrix, got {}x{}",
+            k_node.line, k.rows, k.cols
+        ));
     }
     let m = &k.data;
     if m[1].abs() > 1e-9 * m[0].abs().max(1.0) {
-        return Err(format!("'{k_key}' (line {}): a non-zero skew ({}) is not supported", k_node.line, m[1]));
+        return Err(format!(
+            "'{k_key}' (line {}): a non-zero skew ({}) is not supported",
+            k_node.line, m[1]
+        ));
     }
     if m[3] != 0.0 || m[6] != 0.0 || m[7] != 0.0 || (m[8] - 1.0).abs() > 1e-12 {
         return Err(format!(
@@ -77,7 +89,10 @@ pub fn parse_camera(text: &str) -> Result<(Camera, CameraFileFormat), String> {
         Some((d_key, d_node)) => {
             let d = read_matrix(d_key, d_node, format)?;
             if d.rows != 1 && d.cols != 1 {
-                return Err(format!("'{d_key}' (line {}): expected a 1xN or Nx1 vector, got {}x{}", d_node.line, d.rows, d.cols));
+                return Err(format!(
+                    "'{d_key}' (line {}): expected a 1xN or Nx1 vector, got {}x{}",
+                    d_node.line, d.rows, d.cols
+                ));
             }
             if format == CameraFileFormat::Ros {
                 check_ros_model(&root, d.data.len())?;
@@ -89,7 +104,11 @@ pub fn parse_camera(text: &str) -> Result<(Camera, CameraFileFormat), String> {
     let width = read_dim(&root, "image_width")?;
     let height = read_dim(&root, "image_height")?;
     let cam = Camera::new(width, height, m[0], m[4], m[2], m[5], &dist).map_err(|e| {
-        let key = if e.contains("distortion") { D_KEYS[0] } else { k_key };
+        let key = if e.contains("distortion") {
+            D_KEYS[0]
+        } else {
+            k_key
+        };
         format!("'{key}': {e}")
     })?;
     Ok((cam, format))
@@ -100,7 +119,9 @@ fn find<'a>(root: &'a Node, keys: &[&'static str]) -> Option<(&'static str, &'a 
 }
 
 fn check_ros_model(root: &Node, n: usize) -> Result<(), String> {
-    let Some(node) = root.get("distortion_model") else { return Ok(()) };
+    let Some(node) = root.get("distortion_model") else {
+        return Ok(());
+    };
     let model = node.as_scalar().unwrap_or("");
     let ok = match model {
         "plumb_bob" => n == 5 || n == 4,
@@ -130,42 +151,75 @@ struct Matrix {
 fn read_matrix(key: &str, node: &Node, format: CameraFileFormat) -> Result<Matrix, String> {
     let at = |what: &str| format!("'{key}' (line {}): {what}", node.line);
     let int = |name: &str| -> Result<usize, String> {
-        let n = node.get(name).ok_or_else(|| at(&format!("missing '{name}' (expected rows, cols and data)")))?;
+        let n = node
+            .get(name)
+            .ok_or_else(|| at(&format!("missing '{name}' (expected rows, cols and data)")))?;
         n.as_scalar()
             .and_then(|s| s.parse::<usize>().ok())
-            .ok_or_else(|| format!("'{key}.{name}' (line {}): expected a whole number, got {}", n.line, n.describe()))
+            .ok_or_else(|| {
+                format!(
+                    "'{key}.{name}' (line {}): expected a whole number, got {}",
+                    n.line,
+                    n.describe()
+                )
+            })
     };
     if !matches!(node.value, Value::Map(_)) {
-        return Err(at(&format!("expected a matrix with rows, cols and data, got {}", node.describe())));
+        return Err(at(&format!(
+            "expected a matrix with rows, cols and data, got {}",
+            node.describe()
+        )));
     }
     let (rows, cols) = (int("rows")?, int("cols")?);
     if format == CameraFileFormat::OpenCv {
         if let Some(dt) = node.get("dt") {
             let t = dt.as_scalar().unwrap_or("");
             if !matches!(t, "d" | "f") {
-                return Err(format!("'{key}.dt' (line {}): expected 'd' or 'f' (floating point), got '{t}'", dt.line));
+                return Err(format!(
+                    "'{key}.dt' (line {}): expected 'd' or 'f' (floating point), got '{t}'",
+                    dt.line
+                ));
             }
         }
     }
     let data = node.get("data").ok_or_else(|| at("missing 'data'"))?;
     let Value::Seq(items) = &data.value else {
-        return Err(format!("'{key}.data' (line {}): expected a list [ … ], got {}", data.line, data.describe()));
+        return Err(format!(
+            "'{key}.data' (line {}): expected a list [ … ], got {}",
+            data.line,
+            data.describe()
+        ));
     };
     let mut v = Vec::with_capacity(items.len());
     for (i, it) in items.iter().enumerate() {
         let s = it.as_scalar().unwrap_or("");
-        let x: f64 = s
-            .parse()
-            .map_err(|_| format!("'{key}.data' (line {}): element {i} is not a number: {}", it.line, it.describe()))?;
+        let x: f64 = s.parse().map_err(|_| {
+            format!(
+                "'{key}.data' (line {}): element {i} is not a number: {}",
+                it.line,
+                it.describe()
+            )
+        })?;
         if !x.is_finite() {
-            return Err(format!("'{key}.data' (line {}): element {i} is not finite", it.line));
+            return Err(format!(
+                "'{key}.data' (line {}): element {i} is not finite",
+                it.line
+            ));
         }
         v.push(x);
     }
     if v.len() != rows * cols {
-        return Err(format!("'{key}.data' (line {}): rows x cols = {rows}x{cols} but {} values", data.line, v.len()));
+        return Err(format!(
+            "'{key}.data' (line {}): rows x cols = {rows}x{cols} but {} values",
+            data.line,
+            v.len()
+        ));
     }
-    Ok(Matrix { rows, cols, data: v })
+    Ok(Matrix {
+        rows,
+        cols,
+        data: v,
+    })
 }
 
 fn read_dim(root: &Node, key: &str) -> Result<u32, String> {
@@ -174,12 +228,21 @@ fn read_dim(root: &Node, key: &str) -> Result<u32, String> {
         Some(n) => n
             .as_scalar()
             .and_then(|s| s.parse::<u32>().ok())
-            .ok_or_else(|| format!("'{key}' (line {}): expected a whole number of pixels, got {}", n.line, n.describe())),
+            .ok_or_else(|| {
+                format!(
+                    "'{key}' (line {}): expected a whole number of pixels, got {}",
+                    n.line,
+                    n.describe()
+                )
+            }),
     }
 }
 
 fn list(v: &[f64]) -> String {
-    v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", ")
+    v.iter()
+        .map(|x| format!("{x:?}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 fn k_data(c: &Camera) -> [f64; 9] {
@@ -210,9 +273,15 @@ pub fn to_opencv_yaml(c: &Camera) -> String {
 /// rectification, projection = [K | 0].
 pub fn to_ros_yaml(c: &Camera, name: &str) -> String {
     let mut d = c.dist_coeffs().to_vec();
-    let model = if d.len() > 5 { "rational_polynomial" } else { "plumb_bob" };
+    let model = if d.len() > 5 {
+        "rational_polynomial"
+    } else {
+        "plumb_bob"
+    };
     d.resize(if d.len() > 5 { 8 } else { 5 }, 0.0);
-    let p = [c.fx, 0.0, c.cx, 0.0, 0.0, c.fy, c.cy, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let p = [
+        c.fx, 0.0, c.cx, 0.0, 0.0, c.fy, c.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+    ];
     format!(
         "image_width: {}\nimage_height: {}\ncamera_name: {name}\ncamera_matrix:\n  rows: 3\n  cols: 3\n  data: [{}]\n\
          distortion_model: {model}\ndistortion_coefficients:\n  rows: 1\n  cols: {}\n  data: [{}]\n\

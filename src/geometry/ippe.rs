@@ -20,7 +20,12 @@ pub struct IppeSolution {
 /// bottom-right, bottom-left.
 pub fn square_object_points(length: f64) -> [Vector3<f64>; 4] {
     let h = length / 2.0;
-    [Vector3::new(-h, h, 0.0), Vector3::new(h, h, 0.0), Vector3::new(h, -h, 0.0), Vector3::new(-h, -h, 0.0)]
+    [
+        Vector3::new(-h, h, 0.0),
+        Vector3::new(h, h, 0.0),
+        Vector3::new(h, -h, 0.0),
+        Vector3::new(-h, -h, 0.0),
+    ]
 }
 
 /// Homography H (H₂₂ = 1) with `H·(x, y, 1) ∝ (u, v, 1)` from the unit square's corners
@@ -33,8 +38,10 @@ fn unit_square_homography(img: &[[f64; 2]; 4]) -> Option<Matrix3<f64>> {
         let [x, y] = SQ[i];
         let [u, v] = img[i];
         let r = 2 * i;
-        a.row_mut(r).copy_from_slice(&[x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y]);
-        a.row_mut(r + 1).copy_from_slice(&[0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y]);
+        a.row_mut(r)
+            .copy_from_slice(&[x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y]);
+        a.row_mut(r + 1)
+            .copy_from_slice(&[0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y]);
         b[r] = u;
         b[r + 1] = v;
     }
@@ -42,7 +49,9 @@ fn unit_square_homography(img: &[[f64; 2]; 4]) -> Option<Matrix3<f64>> {
     if h.iter().any(|v| !v.is_finite()) {
         return None;
     }
-    Some(Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0))
+    Some(Matrix3::new(
+        h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0,
+    ))
 }
 
 /// Both IPPE poses of a square of side `length` whose corners (marker order) are at the given
@@ -55,7 +64,17 @@ pub fn ippe_square(normalized: &[[f64; 2]; 4], length: f64) -> Option<[IppeSolut
     let hu = unit_square_homography(normalized)?;
     // Model coordinates are the unit square scaled by L/2: H = Hu·diag(2/L, 2/L, 1).
     let s = 2.0 / length;
-    let h = Matrix3::new(hu[(0, 0)] * s, hu[(0, 1)] * s, hu[(0, 2)], hu[(1, 0)] * s, hu[(1, 1)] * s, hu[(1, 2)], hu[(2, 0)] * s, hu[(2, 1)] * s, 1.0);
+    let h = Matrix3::new(
+        hu[(0, 0)] * s,
+        hu[(0, 1)] * s,
+        hu[(0, 2)],
+        hu[(1, 0)] * s,
+        hu[(1, 1)] * s,
+        hu[(1, 2)],
+        hu[(2, 0)] * s,
+        hu[(2, 1)] * s,
+        1.0,
+    );
     // Image of the centre and the Jacobian of the homography there.
     let (p, q) = (h[(0, 2)], h[(1, 2)]);
     let j = Matrix2::new(
@@ -69,7 +88,10 @@ pub fn ippe_square(normalized: &[[f64; 2]; 4], length: f64) -> Option<[IppeSolut
     let mut sols = [r1, r2].map(|r| {
         let t = plane_translation(&r, &obj, normalized);
         let pose = Pose::new(r, t);
-        IppeSolution { pose, sq_error: normalized_error(&pose, &obj, normalized) }
+        IppeSolution {
+            pose,
+            sq_error: normalized_error(&pose, &obj, normalized),
+        }
     });
     if sols.iter().all(|s| !s.sq_error.is_finite()) {
         return None;
@@ -105,25 +127,34 @@ fn ippe_rotations(j: &Matrix2<f64>, p: f64, q: f64) -> Option<[Rotation3<f64>; 2
         return None;
     }
     let rt = a / gamma;
-    let b0 = (1.0 - rt[(0, 0)].powi(2) - rt[(1, 0)].powi(2)).max(0.0).sqrt();
-    let mut b1 = (1.0 - rt[(0, 1)].powi(2) - rt[(1, 1)].powi(2)).max(0.0).sqrt();
+    let b0 = (1.0 - rt[(0, 0)].powi(2) - rt[(1, 0)].powi(2))
+        .max(0.0)
+        .sqrt();
+    let mut b1 = (1.0 - rt[(0, 1)].powi(2) - rt[(1, 1)].powi(2))
+        .max(0.0)
+        .sqrt();
     if -(rt[(0, 0)] * rt[(0, 1)] + rt[(1, 0)] * rt[(1, 1)]) < 0.0 {
         b1 = -b1;
     }
     let make = |sign: f64| {
         let c1 = Vector3::new(rt[(0, 0)], rt[(1, 0)], sign * b0);
         let c2 = Vector3::new(rt[(0, 1)], rt[(1, 1)], sign * b1);
+        // Columns are orthonormal up to rounding; Gram–Schmidt makes the result a rotation.
+        let c1 = c1.normalize();
+        let c2 = (c2 - c1 * c1.dot(&c2)).normalize();
         let c3 = c1.cross(&c2);
-        // Columns are orthonormal up to rounding; re-orthonormalise so the result is a rotation.
-        let local = Rotation3::from_matrix(&Matrix3::from_columns(&[c1, c2, c3]));
-        rv * local
+        rv * Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[c1, c2, c3]))
     };
     Some([make(1.0), make(-1.0)])
 }
 
 /// Least-squares translation for a known rotation from the linear projection equations
 /// `(r₁·X + tx) − u (r₃·X + tz) = 0`, `(r₂·X + ty) − v (r₃·X + tz) = 0`.
-fn plane_translation(r: &Rotation3<f64>, obj: &[Vector3<f64>; 4], img: &[[f64; 2]; 4]) -> Vector3<f64> {
+fn plane_translation(
+    r: &Rotation3<f64>,
+    obj: &[Vector3<f64>; 4],
+    img: &[[f64; 2]; 4],
+) -> Vector3<f64> {
     let mut ata = Matrix3::<f64>::zeros();
     let mut atb = Vector3::<f64>::zeros();
     for (x, uv) in obj.iter().zip(img) {
@@ -137,7 +168,9 @@ fn plane_translation(r: &Rotation3<f64>, obj: &[Vector3<f64>; 4], img: &[[f64; 2
             atb += row * rhs;
         }
     }
-    ata.try_inverse().map(|m| m * atb).unwrap_or_else(Vector3::zeros)
+    ata.try_inverse()
+        .map(|m| m * atb)
+        .unwrap_or_else(Vector3::zeros)
 }
 
 fn normalized_error(pose: &Pose, obj: &[Vector3<f64>; 4], img: &[[f64; 2]; 4]) -> f64 {

@@ -6,8 +6,8 @@
 //! `p = R·X + t` is `[−[R·X]× | I]` — no singularities, and cheap (analytic, no finite differences).
 
 use super::camera::Camera;
-use super::se3::{skew, Pose};
-use nalgebra::{Matrix6, Rotation3, SMatrix, Vector3, Vector6};
+use super::se3::Pose;
+use nalgebra::{Matrix6, Rotation3, Vector3, Vector6};
 
 /// Outcome of a refinement.
 #[derive(Clone, Copy, Debug)]
@@ -19,7 +19,12 @@ pub struct Refined {
 }
 
 /// Sum of squared pixel residuals; infinite when a point is not in front of the camera.
-pub fn reprojection_cost(camera: &Camera, pose: &Pose, object: &[Vector3<f64>], pixels: &[[f64; 2]]) -> f64 {
+pub fn reprojection_cost(
+    camera: &Camera,
+    pose: &Pose,
+    object: &[Vector3<f64>],
+    pixels: &[[f64; 2]],
+) -> f64 {
     let mut s = 0.0;
     for (x, px) in object.iter().zip(pixels) {
         let p = pose.transform_point(x);
@@ -33,7 +38,12 @@ pub fn reprojection_cost(camera: &Camera, pose: &Pose, object: &[Vector3<f64>], 
 }
 
 /// RMS reprojection distance in pixels.
-pub fn reprojection_rms(camera: &Camera, pose: &Pose, object: &[Vector3<f64>], pixels: &[[f64; 2]]) -> f64 {
+pub fn reprojection_rms(
+    camera: &Camera,
+    pose: &Pose,
+    object: &[Vector3<f64>],
+    pixels: &[[f64; 2]],
+) -> f64 {
     (reprojection_cost(camera, pose, object, pixels) / object.len().max(1) as f64).sqrt()
 }
 
@@ -50,7 +60,11 @@ pub fn refine_pose(
     let mut cost = reprojection_cost(camera, &pose, object, pixels);
     let n = object.len().max(1) as f64;
     if !cost.is_finite() {
-        return Refined { pose, rms_px: f64::INFINITY, iterations: 0 };
+        return Refined {
+            pose,
+            rms_px: f64::INFINITY,
+            iterations: 0,
+        };
     }
     let mut lambda = 1e-3;
     let mut it = 0;
@@ -62,14 +76,18 @@ pub fn refine_pose(
             let rx = pose.rotation * x;
             let p = rx + pose.translation;
             let (q, jp) = camera.project_with_jacobian(&p);
-            let mut dp = SMatrix::<f64, 3, 6>::zeros();
-            dp.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&rx)));
-            dp.fixed_view_mut::<3, 3>(0, 3).copy_from(&nalgebra::Matrix3::identity());
-            let j = jp * dp;
-            let r = nalgebra::Vector2::new(q[0] - px[0], q[1] - px[1]);
-            jtj += j.transpose() * j;
-            jtr += j.transpose() * r;
+            let r = [q[0] - px[0], q[1] - px[1]];
+            for k in 0..2 {
+                // Row k of jp·[−[rx]× | I]: a·(−[rx]×) = (rx × a)ᵀ, then a itself.
+                let a = Vector3::new(jp[(k, 0)], jp[(k, 1)], jp[(k, 2)]);
+                let w = rx.cross(&a);
+                let row = Vector6::new(w.x, w.y, w.z, a.x, a.y, a.z);
+                jtj.syger(1.0, &row, &row, 1.0);
+                jtr.axpy(r[k], &row, 1.0);
+            }
         }
+        // syger fills the lower triangle only.
+        jtj.fill_upper_triangle_with_lower_triangle();
         let mut improved = false;
         // Try increasing damping until the cost goes down (or damping is absurd).
         while lambda < 1e12 {
@@ -92,7 +110,10 @@ pub fn refine_pose(
                 pose = cand;
                 cost = c;
                 lambda = (lambda * 0.1).max(1e-9);
-                improved = rel > 1e-12;
+                // Converged when the cost no longer moves or the step is at rounding level.
+                let tiny = d.fixed_rows::<3>(0).norm() < 1e-12
+                    && d.fixed_rows::<3>(3).norm() < 1e-12 * (1.0 + pose.translation.norm());
+                improved = rel > 1e-12 && !tiny;
                 break;
             }
             lambda *= 10.0;
@@ -101,5 +122,9 @@ pub fn refine_pose(
             break;
         }
     }
-    Refined { pose, rms_px: (cost / n).sqrt(), iterations: it }
+    Refined {
+        pose,
+        rms_px: (cost / n).sqrt(),
+        iterations: it,
+    }
 }

@@ -24,16 +24,25 @@ impl Default for Pose {
 
 impl Pose {
     pub fn identity() -> Self {
-        Self { rotation: Rotation3::identity(), translation: Vector3::zeros() }
+        Self {
+            rotation: Rotation3::identity(),
+            translation: Vector3::zeros(),
+        }
     }
 
     pub fn new(rotation: Rotation3<f64>, translation: Vector3<f64>) -> Self {
-        Self { rotation, translation }
+        Self {
+            rotation,
+            translation,
+        }
     }
 
     /// From OpenCV's rotation vector (axis × angle in radians) and translation.
     pub fn from_rvec_tvec(rvec: [f64; 3], tvec: [f64; 3]) -> Self {
-        Self { rotation: rotation_from_rvec(Vector3::from(rvec)), translation: Vector3::from(tvec) }
+        Self {
+            rotation: rotation_from_rvec(Vector3::from(rvec)),
+            translation: Vector3::from(tvec),
+        }
     }
 
     /// OpenCV's rotation vector (angle in [0, π]).
@@ -56,7 +65,10 @@ impl Pose {
     /// The reverse transform (B←A for an A←B pose).
     pub fn inverse(&self) -> Pose {
         let rt = self.rotation.inverse();
-        Pose { rotation: rt, translation: -(rt * self.translation) }
+        Pose {
+            rotation: rt,
+            translation: -(rt * self.translation),
+        }
     }
 
     pub fn transform_point(&self, p: &Vector3<f64>) -> Vector3<f64> {
@@ -118,14 +130,19 @@ pub struct EulerOrder {
 
 impl EulerOrder {
     /// Roll, pitch, yaw about the fixed x, y, z axes (ROS / aerospace "rpy"): `R = Rz(yaw)·Ry(pitch)·Rx(roll)`.
-    pub const RPY: EulerOrder = EulerOrder { axes: [0, 1, 2], intrinsic: false };
+    pub const RPY: EulerOrder = EulerOrder {
+        axes: [0, 1, 2],
+        intrinsic: false,
+    };
 
     /// Parse "xyz", "ZYX", "zxz", …: three letters from x/y/z, no two neighbours equal, all upper
     /// case (intrinsic) or all lower case (extrinsic).
     pub fn parse(s: &str) -> Result<Self, String> {
         let b = s.as_bytes();
         if b.len() != 3 {
-            return Err(format!("Euler order '{s}': expected three letters such as 'xyz' or 'ZYX'"));
+            return Err(format!(
+                "Euler order '{s}': expected three letters such as 'xyz' or 'ZYX'"
+            ));
         }
         let upper = b.iter().all(|c| c.is_ascii_uppercase());
         let lower = b.iter().all(|c| c.is_ascii_lowercase());
@@ -146,7 +163,10 @@ impl EulerOrder {
         if axes[0] == axes[1] || axes[1] == axes[2] {
             return Err(format!("Euler order '{s}': consecutive axes must differ"));
         }
-        Ok(Self { axes, intrinsic: upper })
+        Ok(Self {
+            axes,
+            intrinsic: upper,
+        })
     }
 }
 
@@ -158,7 +178,9 @@ fn axis_rotation(axis: u8, angle: f64) -> Rotation3<f64> {
 
 /// Rotation from three angles (radians) in the given convention.
 pub fn rotation_from_euler(angles: [f64; 3], order: EulerOrder) -> Rotation3<f64> {
-    let r: Vec<Rotation3<f64>> = (0..3).map(|i| axis_rotation(order.axes[i], angles[i])).collect();
+    let r: Vec<Rotation3<f64>> = (0..3)
+        .map(|i| axis_rotation(order.axes[i], angles[i]))
+        .collect();
     if order.intrinsic {
         r[0] * r[1] * r[2]
     } else {
@@ -189,7 +211,12 @@ pub fn euler_from_rotation(r: &Rotation3<f64>, order: EulerOrder) -> [f64; 3] {
     let (a, b, c, d) = if proper {
         (w, qv[iu], qv[ju], qv[ku] * sign)
     } else {
-        (w - qv[ju], qv[iu] + qv[ku] * sign, qv[ju] + w, qv[ku] * sign - qv[iu])
+        (
+            w - qv[ju],
+            qv[iu] + qv[ku] * sign,
+            qv[ju] + w,
+            qv[ku] * sign - qv[iu],
+        )
     };
     let mut ang = [0.0f64; 3];
     ang[1] = 2.0 * c.hypot(d).atan2(a.hypot(b));
@@ -230,7 +257,10 @@ pub fn euler_from_rotation(r: &Rotation3<f64>, order: EulerOrder) -> [f64; 3] {
 /// eigenvector of the largest eigenvalue of `Σ wᵢ qᵢqᵢᵀ`. Unlike averaging rvecs or matrices it
 /// is insensitive to the q/−q sign ambiguity and gives the rotation minimising the weighted sum
 /// of squared chordal distances. Returns None for empty input or non-positive total weight.
-pub fn average_quaternions(quats: &[UnitQuaternion<f64>], weights: &[f64]) -> Option<UnitQuaternion<f64>> {
+pub fn average_quaternions(
+    quats: &[UnitQuaternion<f64>],
+    weights: &[f64],
+) -> Option<UnitQuaternion<f64>> {
     if quats.is_empty() || quats.len() != weights.len() {
         return None;
     }
@@ -263,7 +293,9 @@ mod tests {
     use super::*;
 
     fn lcg(state: &mut u64) -> f64 {
-        *state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((*state >> 11) as f64) / ((1u64 << 53) as f64)
     }
 
@@ -271,7 +303,8 @@ mod tests {
     fn rodrigues_round_trip_including_near_pi() {
         let mut s = 7u64;
         for n in 0..2000 {
-            let axis = Vector3::new(lcg(&mut s) - 0.5, lcg(&mut s) - 0.5, lcg(&mut s) - 0.5).normalize();
+            let axis =
+                Vector3::new(lcg(&mut s) - 0.5, lcg(&mut s) - 0.5, lcg(&mut s) - 0.5).normalize();
             let angle = match n % 4 {
                 0 => std::f64::consts::PI - 1e-9 * lcg(&mut s),
                 1 => 1e-9 * lcg(&mut s),
@@ -294,7 +327,9 @@ mod tests {
         let b = Pose::from_rvec_tvec([-1.3, 0.4, 0.2], [-0.4, 0.0, 0.3]);
         let p = Vector3::new(0.3, -0.7, 2.0);
         let ab = a.compose(&b);
-        assert!((ab.transform_point(&p) - a.transform_point(&b.transform_point(&p))).norm() < 1e-14);
+        assert!(
+            (ab.transform_point(&p) - a.transform_point(&b.transform_point(&p))).norm() < 1e-14
+        );
         let id = a.compose(&a.inverse());
         assert!(id.translation.norm() < 1e-14 && rotation_angle(&id.rotation) < 1e-14);
     }
@@ -305,13 +340,20 @@ mod tests {
         for name in [
             "xyz", "xzy", "yxz", "yzx", "zxy", "zyx", "xyx", "xzx", "yxy", "yzy", "zxz", "zyz",
         ] {
-            for order in [EulerOrder::parse(name).unwrap(), EulerOrder::parse(&name.to_uppercase()).unwrap()] {
+            for order in [
+                EulerOrder::parse(name).unwrap(),
+                EulerOrder::parse(&name.to_uppercase()).unwrap(),
+            ] {
                 for _ in 0..300 {
-                    let rv = Vector3::new(lcg(&mut s) - 0.5, lcg(&mut s) - 0.5, lcg(&mut s) - 0.5) * 6.0;
+                    let rv =
+                        Vector3::new(lcg(&mut s) - 0.5, lcg(&mut s) - 0.5, lcg(&mut s) - 0.5) * 6.0;
                     let r = rotation_from_rvec(rv);
                     let ang = euler_from_rotation(&r, order);
                     let back = rotation_from_euler(ang, order);
-                    assert!(rotation_angle(&(back.inverse() * r)) < 1e-9, "{name} {order:?} {ang:?}");
+                    assert!(
+                        rotation_angle(&(back.inverse() * r)) < 1e-9,
+                        "{name} {order:?} {ang:?}"
+                    );
                 }
             }
         }
@@ -342,7 +384,11 @@ mod tests {
         for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
             for sgn in [1.0, -1.0] {
                 let q = centre * UnitQuaternion::from_scaled_axis(axis * d * sgn);
-                qs.push(if qs.len() % 2 == 0 { q } else { UnitQuaternion::new_unchecked(-q.into_inner()) });
+                qs.push(if qs.len() % 2 == 0 {
+                    q
+                } else {
+                    UnitQuaternion::new_unchecked(-q.into_inner())
+                });
             }
         }
         let avg = average_quaternions(&qs, &[1.0; 6]).unwrap();

@@ -68,17 +68,34 @@ pub fn parse(text: &str) -> Result<Node, String> {
         }
         let indent = t.len() - t.trim_start().len();
         if t[..indent].contains('\t') {
-            return Err(format!("line {no}: tab characters are not allowed for indentation"));
+            return Err(format!(
+                "line {no}: tab characters are not allowed for indentation"
+            ));
         }
-        lines.push(Line { no, indent, text: t.trim_start() });
+        lines.push(Line {
+            no,
+            indent,
+            text: t.trim_start(),
+        });
     }
     let mut pos = 0;
     let root_line = lines.first().map(|l| l.no).unwrap_or(1);
-    let root = if lines.is_empty() { Value::Map(vec![]) } else { parse_map(&lines, &mut pos, lines[0].indent)? };
+    let root = if lines.is_empty() {
+        Value::Map(vec![])
+    } else {
+        parse_map(&lines, &mut pos, lines[0].indent)?
+    };
     if pos < lines.len() {
-        return Err(format!("line {}: unexpected indentation or content '{}'", lines[pos].no, lines[pos].text));
+        return Err(format!(
+            "line {}: unexpected indentation or content '{}'",
+            lines[pos].no, lines[pos].text
+        ));
     }
-    Ok(Node { line: root_line, tag: None, value: root })
+    Ok(Node {
+        line: root_line,
+        tag: None,
+        value: root,
+    })
 }
 
 /// Remove a `#` comment that is outside quotes and starts the line or follows whitespace.
@@ -107,7 +124,8 @@ fn parse_map(lines: &[Line], pos: &mut usize, indent: usize) -> Result<Value, St
         if l.indent > indent {
             return Err(format!("line {}: unexpected indentation", l.no));
         }
-        let (key, rest) = split_key(l.text).ok_or_else(|| format!("line {}: expected 'key: value', got '{}'", l.no, l.text))?;
+        let (key, rest) = split_key(l.text)
+            .ok_or_else(|| format!("line {}: expected 'key: value', got '{}'", l.no, l.text))?;
         if out.iter().any(|(k, _)| *k == key) {
             return Err(format!("line {}: key '{key}' appears twice", l.no));
         }
@@ -116,15 +134,21 @@ fn parse_map(lines: &[Line], pos: &mut usize, indent: usize) -> Result<Value, St
         let (tag, rest) = split_tag(rest);
         let value = if rest.is_empty() {
             match lines.get(*pos) {
-                Some(n) if n.indent > indent && n.text.starts_with('-') => parse_seq(lines, pos, n.indent)?,
-                Some(n) if n.indent == indent && (n.text == "-" || n.text.starts_with("- ")) => parse_seq(lines, pos, n.indent)?,
+                Some(n) if n.indent > indent && n.text.starts_with('-') => {
+                    parse_seq(lines, pos, n.indent)?
+                }
+                Some(n) if n.indent == indent && (n.text == "-" || n.text.starts_with("- ")) => {
+                    parse_seq(lines, pos, n.indent)?
+                }
                 Some(n) if n.indent > indent => parse_map(lines, pos, n.indent)?,
                 _ => Value::Scalar(String::new()),
             }
         } else if rest.starts_with('[') || rest.starts_with('{') {
             let mut buf = rest.to_string();
             while !brackets_balanced(&buf)? {
-                let n = lines.get(*pos).ok_or_else(|| format!("line {no}: '{key}': unterminated '{}'", &rest[..1]))?;
+                let n = lines
+                    .get(*pos)
+                    .ok_or_else(|| format!("line {no}: '{key}': unterminated '{}'", &rest[..1]))?;
                 buf.push(' ');
                 buf.push_str(n.text);
                 *pos += 1;
@@ -133,13 +157,22 @@ fn parse_map(lines: &[Line], pos: &mut usize, indent: usize) -> Result<Value, St
             let v = parse_flow(buf.as_bytes(), &mut p, no)?;
             skip_ws(buf.as_bytes(), &mut p);
             if p != buf.len() {
-                return Err(format!("line {no}: '{key}': unexpected text after the closing bracket"));
+                return Err(format!(
+                    "line {no}: '{key}': unexpected text after the closing bracket"
+                ));
             }
             v.value
         } else {
             Value::Scalar(unquote(rest))
         };
-        out.push((key, Node { line: no, tag, value }));
+        out.push((
+            key,
+            Node {
+                line: no,
+                tag,
+                value,
+            },
+        ));
     }
     Ok(Value::Map(out))
 }
@@ -153,9 +186,16 @@ fn parse_seq(lines: &[Line], pos: &mut usize, indent: usize) -> Result<Value, St
         }
         let item = l.text[1..].trim();
         if item.contains(": ") || item.ends_with(':') {
-            return Err(format!("line {}: lists of mappings are not supported here", l.no));
+            return Err(format!(
+                "line {}: lists of mappings are not supported here",
+                l.no
+            ));
         }
-        out.push(Node { line: l.no, tag: None, value: Value::Scalar(unquote(item)) });
+        out.push(Node {
+            line: l.no,
+            tag: None,
+            value: Value::Scalar(unquote(item)),
+        });
         *pos += 1;
     }
     Ok(Value::Seq(out))
@@ -167,7 +207,9 @@ fn split_key(t: &str) -> Option<(String, &str)> {
         let rest = t[end + 1..].trim_start().strip_prefix(':')?;
         return Some((t[1..end].to_string(), rest.trim()));
     }
-    let i = t.find(": ").or_else(|| t.strip_suffix(':').map(|s| s.len()))?;
+    let i = t
+        .find(": ")
+        .or_else(|| t.strip_suffix(':').map(|s| s.len()))?;
     let key = t[..i].trim();
     if key.is_empty() || key.starts_with('-') || key.starts_with('[') || key.starts_with('{') {
         return None;
@@ -186,7 +228,9 @@ fn split_tag(rest: &str) -> (Option<String>, &str) {
 
 fn unquote(s: &str) -> String {
     let s = s.trim();
-    if s.len() >= 2 && ((s.starts_with('"') && s.ends_with('"')) || (s.starts_with('\'') && s.ends_with('\''))) {
+    if s.len() >= 2
+        && ((s.starts_with('"') && s.ends_with('"')) || (s.starts_with('\'') && s.ends_with('\'')))
+    {
         s[1..s.len() - 1].to_string()
     } else {
         s.to_string()
@@ -224,7 +268,11 @@ fn skip_ws(b: &[u8], p: &mut usize) {
 /// been joined into one string, so only the starting line is known for the pieces.
 fn parse_flow(b: &[u8], p: &mut usize, line: usize) -> Result<Node, String> {
     skip_ws(b, p);
-    let node = |value| Node { line, tag: None, value };
+    let node = |value| Node {
+        line,
+        tag: None,
+        value,
+    };
     match b.get(*p) {
         Some(b'[') => {
             *p += 1;
@@ -258,7 +306,9 @@ fn parse_flow(b: &[u8], p: &mut usize, line: usize) -> Result<Node, String> {
                     *p += 1;
                 }
                 if b.get(*p) != Some(&b':') {
-                    return Err(format!("line {line}: expected 'key: value' in a {{…}} mapping"));
+                    return Err(format!(
+                        "line {line}: expected 'key: value' in a {{…}} mapping"
+                    ));
                 }
                 let key = unquote(std::str::from_utf8(&b[start..*p]).unwrap_or(""));
                 *p += 1;
@@ -286,7 +336,9 @@ fn parse_flow(b: &[u8], p: &mut usize, line: usize) -> Result<Node, String> {
                 }
                 *p += 1;
             }
-            Ok(node(Value::Scalar(unquote(std::str::from_utf8(&b[start..*p]).unwrap_or("")))))
+            Ok(node(Value::Scalar(unquote(
+                std::str::from_utf8(&b[start..*p]).unwrap_or(""),
+            ))))
         }
         None => Err(format!("line {line}: unexpected end of a list")),
     }
@@ -305,7 +357,10 @@ mod tests {
         assert_eq!(m.tag.as_deref(), Some("!!opencv-matrix"));
         assert_eq!(m.line, 4);
         match &m.get("data").unwrap().value {
-            Value::Seq(v) => assert_eq!(v.iter().map(|x| x.as_scalar().unwrap()).collect::<Vec<_>>(), ["1.", "2.5", "-3e-2"]),
+            Value::Seq(v) => assert_eq!(
+                v.iter().map(|x| x.as_scalar().unwrap()).collect::<Vec<_>>(),
+                ["1.", "2.5", "-3e-2"]
+            ),
             other => panic!("{other:?}"),
         }
         assert_eq!(n.get("name").unwrap().as_scalar(), Some("a # b"));
@@ -316,7 +371,9 @@ mod tests {
         let n = parse("a:\n  - 1\n  - 2\nb:\n- x\nc: {rows: 1, data: [3, 4]}\n").unwrap();
         assert!(matches!(&n.get("a").unwrap().value, Value::Seq(v) if v.len() == 2));
         assert!(matches!(&n.get("b").unwrap().value, Value::Seq(v) if v.len() == 1));
-        assert!(matches!(&n.get("c").unwrap().get("data").unwrap().value, Value::Seq(v) if v.len() == 2));
+        assert!(
+            matches!(&n.get("c").unwrap().get("data").unwrap().value, Value::Seq(v) if v.len() == 2)
+        );
         assert!(parse("a: [1, 2\n").unwrap_err().contains("line 1"));
         assert!(parse("a: 1\n  b: 2\n").unwrap_err().contains("line 2"));
         assert!(parse("a: 1\na: 2\n").unwrap_err().contains("twice"));
