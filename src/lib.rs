@@ -8,3 +8,7 @@ pub mod dictionary;
 pub mod image;
 pub mod render;
 pub mod synth;
+pub mod geometry;
+pub mod locate;
+pub mod map;
+pub mod pose;
