@@ -61,6 +61,10 @@ pub struct MarkerPlacement {
     /// Black border width in cells (OpenCV's `borderBits`, usually 1).
     pub border_bits: u32,
     /// White margin around the border, in cells, so the border has contrast on any background.
+    /// Note: with ~1–2 cells the paper's own edge forms a second quad so close to the marker that
+    /// OpenCV's `minMarkerDistanceRate` grouping sometimes keeps the paper quad and loses the
+    /// marker (≈ 5–10 % of clean markers on darker backgrounds); that is OpenCV's behaviour,
+    /// not a rendering fault (detection returns with `minMarkerDistanceRate = 0.01`).
     pub quiet_cells: f64,
 }
 
