@@ -5,10 +5,10 @@
 
 pub mod detect;
 pub mod dictionary;
-pub mod image;
-pub mod render;
-pub mod synth;
 pub mod geometry;
+pub mod image;
 pub mod locate;
 pub mod map;
 pub mod pose;
+pub mod render;
+pub mod synth;

@@ -17,6 +17,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The embedded default: synthesise a scene, detect, estimate poses, compare with truth.
+    Demo(cli::demo::Args),
     /// Detect markers in images: one JSON line per image (id, corners, hamming).
     Detect(cli::detect::Args),
     /// Benchmarks (`bench detect`: detection time per image).
@@ -40,6 +42,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Dictionaries => cli::dictionaries::run(),
+        Command::Demo(a) => cli::demo::run(a),
         Command::Detect(a) => cli::detect::run(a),
         Command::Bench(b) => cli::bench::run(b),
         Command::Marker(a) => cli::marker::run(a),

@@ -39,7 +39,10 @@ pub fn run(b: Bench) -> anyhow::Result<ExitCode> {
             Ok(i) => i,
             Err(e) => {
                 failed = true;
-                println!("{}", serde_json::json!({"image": path.display().to_string(), "error": format!("{e:#}")}));
+                println!(
+                    "{}",
+                    serde_json::json!({"image": path.display().to_string(), "error": format!("{e:#}")})
+                );
                 continue;
             }
         };
@@ -70,7 +73,11 @@ pub fn run(b: Bench) -> anyhow::Result<ExitCode> {
             args.detector.threads
         );
     }
-    Ok(if failed { ExitCode::from(1) } else { ExitCode::SUCCESS })
+    Ok(if failed {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 fn round3(v: f64) -> f64 {

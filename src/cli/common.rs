@@ -50,9 +50,15 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
 /// Draw each marker's outline, its first corner and its id, as the seeds' figures do.
 pub fn annotate(img: &ImageView, markers: &[Marker], dicts: &[Dictionary]) -> Canvas {
     let mut c = Canvas::from_gray(img);
-    let scale = ((img.width().max(img.height()) as f64) / 640.0).ceil().max(1.0);
+    let scale = ((img.width().max(img.height()) as f64) / 640.0)
+        .ceil()
+        .max(1.0);
     for m in markers {
-        let pts: Vec<[f64; 2]> = m.corners.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
+        let pts: Vec<[f64; 2]> = m
+            .corners
+            .iter()
+            .map(|p| [p[0] as f64, p[1] as f64])
+            .collect();
         c.polygon(&pts, 1.5 * scale, GREEN);
         c.dot(pts[0][0], pts[0][1], 3.0 * scale, RED);
         let cx = pts.iter().map(|p| p[0]).sum::<f64>() / 4.0;
@@ -64,7 +70,9 @@ pub fn annotate(img: &ImageView, markers: &[Marker], dicts: &[Dictionary]) -> Ca
         };
         let s = scale as usize * 2;
         let w = Canvas::text_width(&label, s) as f64;
-        c.text(cx - w / 2.0, cy - 3.5 * s as f64, &label, s, YELLOW);
+        let (tx, ty) = (cx - w / 2.0, cy - 3.5 * s as f64);
+        c.fill_rect(tx - s as f64, ty - s as f64, w + s as f64, 9.0 * s as f64, [0, 0, 0]);
+        c.text(tx, ty, &label, s, YELLOW);
     }
     c
 }

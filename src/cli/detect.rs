@@ -37,9 +37,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut detector = build_detector(&args.detector)?;
     let several = args.images.len() > 1;
     if let (Some(dir), true) = (&args.draw, several) {
-        std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("{}: cannot create directory: {e}", dir.display()))?;
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("{}: cannot create directory: {e}", dir.display()))?;
     }
-    let multi_dict = detector.dictionaries().len() > 1;
+    let dicts = detector.dictionaries().to_vec();
+    let multi_dict = dicts.len() > 1;
     let mut failed = false;
     for path in &args.images {
         let line = match load_gray(path) {
@@ -55,16 +57,24 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     .map(|m| {
                         let mut o = serde_json::json!({"id": m.id, "corners": m.corners, "hamming": m.hamming});
                         if multi_dict {
-                            o["dict"] = detector.dictionaries()[m.dict].name.clone().into();
+                            o["dict"] = dicts[m.dict].name.clone().into();
                         }
                         o
                     })
                     .collect();
                 if let Some(out) = &args.draw {
-                    let target = if several { draw_path(out, path) } else { out.clone() };
-                    let dicts = detector.dictionaries();
-                    let canvas = annotate(&view, markers, dicts);
-                    if let Err(e) = markerloc::image::io::save_rgb(canvas.width, canvas.height, canvas.rgb, &target) {
+                    let target = if several {
+                        draw_path(out, path)
+                    } else {
+                        out.clone()
+                    };
+                    let canvas = annotate(&view, markers, &dicts);
+                    if let Err(e) = markerloc::image::io::save_rgb(
+                        canvas.width,
+                        canvas.height,
+                        canvas.rgb,
+                        &target,
+                    ) {
                         eprintln!("markerloc: warning: {e:#}");
                         failed = true;
                     }
@@ -75,10 +85,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         };
         println!("{line}");
     }
-    Ok(if failed { ExitCode::from(1) } else { ExitCode::SUCCESS })
+    Ok(if failed {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 fn draw_path(dir: &Path, image: &Path) -> PathBuf {
-    let stem = image.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "image".into());
+    let stem = image
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_else(|| "image".into());
     dir.join(format!("{stem}.png"))
 }

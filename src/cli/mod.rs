@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod charuco;
 pub mod common;
+pub mod demo;
 pub mod detect;
 pub mod dictionaries;
 pub mod dictionary;

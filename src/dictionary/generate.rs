@@ -136,7 +136,7 @@ pub fn generate(opts: &GenerateOptions) -> anyhow::Result<Dictionary> {
             best = None;
             continue;
         }
-        if best.map_or(true, |(bs, _)| s > bs) {
+        if best.is_none_or(|(bs, _)| s > bs) {
             best = Some((s, cand));
         }
         streak += 1;

@@ -7,6 +7,7 @@
 //! rotation 1 maps cell (r, c) of the seen bits to cell (c, n-1-r) of the canonical code.
 
 pub mod generate;
+#[rustfmt::skip]
 mod predefined_data;
 
 use serde::{Deserialize, Serialize};

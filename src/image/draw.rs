@@ -52,7 +52,7 @@ impl Canvas {
         if !x.is_finite() || !y.is_finite() {
             return;
         }
-        let r = radius.max(0.5).min(1e4);
+        let r = radius.clamp(0.5, 1e4);
         let (x0, x1) = ((x - r).floor() as i64, (x + r).ceil() as i64);
         let (y0, y1) = ((y - r).floor() as i64, (y + r).ceil() as i64);
         for yy in y0..=y1 {
@@ -61,6 +61,22 @@ impl Canvas {
                 if dx * dx + dy * dy <= r * r {
                     self.put(xx, yy, c);
                 }
+            }
+        }
+    }
+
+    /// A filled axis-aligned rectangle (clipped).
+    pub fn fill_rect(&mut self, x: f64, y: f64, w: f64, h: f64, c: Rgb) {
+        if !(x.is_finite() && y.is_finite() && w.is_finite() && h.is_finite()) {
+            return;
+        }
+        let x0 = x.round().max(0.0) as i64;
+        let y0 = y.round().max(0.0) as i64;
+        let x1 = ((x + w).round() as i64).min(self.width as i64);
+        let y1 = ((y + h).round() as i64).min(self.height as i64);
+        for yy in y0..y1 {
+            for xx in x0..x1 {
+                self.put(xx, yy, c);
             }
         }
     }
