@@ -50,7 +50,7 @@ pub struct MarkerPose {
     /// Marker centre in camera coordinates, in the unit of `length`.
     pub tvec: [f64; 3],
     /// The other IPPE solution, when it is a distinct minimum. Refined like the chosen one
-    /// unless it was clear-cut worse (ambiguity < 0.1 before refinement), then IPPE's own.
+    /// unless it was clear-cut worse (ambiguity < 0.3 before refinement), then IPPE's own.
     pub alt: Option<([f64; 3], [f64; 3])>,
     /// RMS reprojection error of the returned pose, pixels.
     pub reproj_px: f64,
@@ -93,7 +93,7 @@ impl MarkerPose {
 const SAME_SOLUTION_DEG: f64 = 0.5;
 
 /// See [`estimate_marker_pose_f64`]: below this unrefined ambiguity the alternative is not refined.
-const SKIP_ALT_RATIO: f64 = 0.1;
+const SKIP_ALT_RATIO: f64 = 0.3;
 
 /// Pose of a square marker of side `length` from its four detected corners (pixels, detector
 /// order: top-left, top-right, bottom-right, bottom-left as seen in the marker's canonical
@@ -119,7 +119,7 @@ pub fn estimate_marker_pose_f64(
     opts: &PoseOptions,
     previous: Option<&Pose>,
 ) -> Option<MarkerPose> {
-    if corners.iter().flatten().any(|v| !v.is_finite()) || !(length > 0.0) {
+    if corners.iter().flatten().any(|v| !v.is_finite()) || length.is_nan() || length <= 0.0 {
         return None;
     }
     let normalized = corners.map(|p| camera.undistort_point(p));
@@ -190,7 +190,7 @@ pub fn estimate_marker_pose_f64(
         ambiguity,
         chose_previous_consistent: by_previous,
         swapped: chosen == 1,
-        flagged: !(err <= opts.max_reproj_px),
+        flagged: err.is_nan() || err > opts.max_reproj_px,
         side_px,
     })
 }

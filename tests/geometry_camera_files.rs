@@ -60,8 +60,9 @@ fn reads_the_opencv_tutorial_files() {
     assert_eq!((c.fx, c.cx, c.dist_len), (628.158, 324.099, 5));
     let c = load_camera(&dir.join("tutorial_camera_charuco.yml")).unwrap();
     assert_eq!((c.width, c.height), (640, 480));
-    assert_eq!(c.fy, 4.5676707935146891e+02);
-    assert_eq!(c.dist[4], 2.9542589406810080e+00);
+    // The file's text, parsed the standard way: the reader must not lose digits.
+    assert_eq!(c.fy, "4.5676707935146891e+02".parse::<f64>().unwrap());
+    assert_eq!(c.dist[4], "2.9542589406810080e+00".parse::<f64>().unwrap());
 }
 
 #[test]

@@ -212,7 +212,8 @@ impl Camera {
             x -= step.x;
             y -= step.y;
             last = size;
-            if size <= 1e-15 * (1.0 + x.abs() + y.abs()) {
+            // Newton converges quadratically: after a step of 1e-9 the error left is ~1e-18.
+            if size <= 1e-9 {
                 break;
             }
         }

@@ -58,7 +58,7 @@ fn unit_square_homography(img: &[[f64; 2]; 4]) -> Option<Matrix3<f64>> {
 /// undistorted normalized image points; sorted by normalized reprojection error, best first.
 /// None when the corners are degenerate (collinear, non-finite, not in front of the camera).
 pub fn ippe_square(normalized: &[[f64; 2]; 4], length: f64) -> Option<[IppeSolution; 2]> {
-    if !(length > 0.0) || normalized.iter().flatten().any(|v| !v.is_finite()) {
+    if length.is_nan() || length <= 0.0 || normalized.iter().flatten().any(|v| !v.is_finite()) {
         return None;
     }
     let hu = unit_square_homography(normalized)?;
@@ -123,7 +123,7 @@ fn ippe_rotations(j: &Matrix2<f64>, p: f64, q: f64) -> Option<[Rotation3<f64>; 2
     let ata11 = a[(0, 1)].powi(2) + a[(1, 1)].powi(2);
     let gamma2 = 0.5 * (ata00 + ata11 + ((ata00 - ata11).powi(2) + 4.0 * ata01 * ata01).sqrt());
     let gamma = gamma2.sqrt();
-    if !(gamma > f32::EPSILON as f64) || !gamma.is_finite() {
+    if !gamma.is_finite() || gamma <= f32::EPSILON as f64 {
         return None;
     }
     let rt = a / gamma;

@@ -7,7 +7,7 @@
 
 use super::camera::Camera;
 use super::se3::Pose;
-use nalgebra::{Matrix6, Rotation3, Vector3, Vector6};
+use nalgebra::{Rotation3, Vector3, Vector6};
 
 /// Outcome of a refinement.
 #[derive(Clone, Copy, Debug)]
@@ -48,7 +48,9 @@ pub fn reprojection_rms(
 }
 
 /// Minimise the pixel reprojection error starting from `init`. Stops when a step changes the
-/// cost by less than 1e-12 relative (or after `max_iterations` accepted/rejected steps).
+/// cost by less than 1e-10 relative or its size is below 1e-6 (radians; relative for the
+/// translation), or after `max_iterations` steps. Convergence is quadratic for exact data and
+/// ~100× per step for noisy corners, so the error left is ≲1e-8 rad — far below the noise.
 pub fn refine_pose(
     camera: &Camera,
     object: &[Vector3<f64>],
@@ -66,12 +68,15 @@ pub fn refine_pose(
             iterations: 0,
         };
     }
-    let mut lambda = 1e-3;
+    // Small initial damping: the IPPE start is close, so Gauss–Newton steps are nearly always right.
+    let mut lambda = 1e-6;
     let mut it = 0;
     while it < max_iterations && cost > 0.0 {
         it += 1;
-        let mut jtj = Matrix6::<f64>::zeros();
-        let mut jtr = Vector6::<f64>::zeros();
+        // Normal equations in plain arrays (lower triangle): nalgebra's generic rank-1 updates
+        // cost several times more at this size.
+        let mut jtj = [[0.0f64; 6]; 6];
+        let mut jtr = [0.0f64; 6];
         for (x, px) in object.iter().zip(pixels) {
             let rx = pose.rotation * x;
             let p = rx + pose.translation;
@@ -81,25 +86,26 @@ pub fn refine_pose(
                 // Row k of jp·[−[rx]× | I]: a·(−[rx]×) = (rx × a)ᵀ, then a itself.
                 let a = Vector3::new(jp[(k, 0)], jp[(k, 1)], jp[(k, 2)]);
                 let w = rx.cross(&a);
-                let row = Vector6::new(w.x, w.y, w.z, a.x, a.y, a.z);
-                jtj.syger(1.0, &row, &row, 1.0);
-                jtr.axpy(r[k], &row, 1.0);
+                let row = [w.x, w.y, w.z, a.x, a.y, a.z];
+                for i in 0..6 {
+                    for j in 0..=i {
+                        jtj[i][j] += row[i] * row[j];
+                    }
+                    jtr[i] += row[i] * r[k];
+                }
             }
         }
-        // syger fills the lower triangle only.
-        jtj.fill_upper_triangle_with_lower_triangle();
         let mut improved = false;
         // Try increasing damping until the cost goes down (or damping is absurd).
         while lambda < 1e12 {
             let mut a = jtj;
             for i in 0..6 {
-                a[(i, i)] += lambda * jtj[(i, i)].max(1e-9);
+                a[i][i] += lambda * jtj[i][i].max(1e-9);
             }
-            let Some(ch) = a.cholesky() else {
+            let Some(d) = solve_spd6(&a, &jtr.map(|v| -v)) else {
                 lambda *= 10.0;
                 continue;
             };
-            let d = ch.solve(&(-jtr));
             let cand = Pose {
                 rotation: Rotation3::new(Vector3::new(d[0], d[1], d[2])) * pose.rotation,
                 translation: pose.translation + Vector3::new(d[3], d[4], d[5]),
@@ -110,10 +116,10 @@ pub fn refine_pose(
                 pose = cand;
                 cost = c;
                 lambda = (lambda * 0.1).max(1e-9);
-                // Converged when the cost no longer moves or the step is at rounding level.
-                let tiny = d.fixed_rows::<3>(0).norm() < 1e-12
-                    && d.fixed_rows::<3>(3).norm() < 1e-12 * (1.0 + pose.translation.norm());
-                improved = rel > 1e-12 && !tiny;
+                // Converged when the cost no longer moves or the step is tiny (see above).
+                let tiny = d.fixed_rows::<3>(0).norm() < 1e-6
+                    && d.fixed_rows::<3>(3).norm() < 1e-6 * pose.translation.norm();
+                improved = rel > 1e-10 && !tiny;
                 break;
             }
             lambda *= 10.0;
@@ -126,5 +132,63 @@ pub fn refine_pose(
         pose,
         rms_px: (cost / n).sqrt(),
         iterations: it,
+    }
+}
+
+/// Solve `a·x = b` for a symmetric positive definite 6×6 `a` by Cholesky, written out because
+/// nalgebra's generic decomposition costs ~10× more at this size (it dominated the solver).
+/// Only the lower triangle of `a` is read.
+#[allow(clippy::needless_range_loop)] // index form mirrors the textbook recurrences
+fn solve_spd6(a: &[[f64; 6]; 6], b: &[f64; 6]) -> Option<Vector6<f64>> {
+    let mut l = [[0.0f64; 6]; 6];
+    for i in 0..6 {
+        for j in 0..=i {
+            let mut s = a[i][j];
+            for k in 0..j {
+                s -= l[i][k] * l[j][k];
+            }
+            if i == j {
+                if s.is_nan() || s <= 0.0 {
+                    return None;
+                }
+                l[i][i] = s.sqrt();
+            } else {
+                l[i][j] = s / l[j][j];
+            }
+        }
+    }
+    let mut y = [0.0f64; 6];
+    for i in 0..6 {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= l[i][k] * y[k];
+        }
+        y[i] = s / l[i][i];
+    }
+    let mut x = Vector6::zeros();
+    for i in (0..6).rev() {
+        let mut s = y[i];
+        for k in i + 1..6 {
+            s -= l[k][i] * x[k];
+        }
+        x[i] = s / l[i][i];
+    }
+    Some(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix6;
+
+    #[test]
+    fn spd_solve_matches_nalgebra() {
+        let m = Matrix6::from_fn(|i, j| ((i * 7 + j * 3) % 5) as f64 * 0.1);
+        let a = m * m.transpose() + Matrix6::identity();
+        let b = Vector6::new(1.0, -2.0, 0.5, 3.0, 0.0, 1.5);
+        let arr: [[f64; 6]; 6] = std::array::from_fn(|i| std::array::from_fn(|j| a[(i, j)]));
+        let x = solve_spd6(&arr, &b.into()).unwrap();
+        assert!((a * x - b).norm() < 1e-12);
+        assert!(solve_spd6(&[[0.0; 6]; 6], &b.into()).is_none());
     }
 }

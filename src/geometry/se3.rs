@@ -271,7 +271,7 @@ pub fn average_quaternions(
         m += v * v.transpose() * w;
         total += w;
     }
-    if !(total > 0.0) {
+    if total.is_nan() || total <= 0.0 {
         return None;
     }
     let eig = SymmetricEigen::new(m);
