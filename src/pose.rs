@@ -199,3 +199,20 @@ pub fn estimate_marker_pose_f64(
 pub fn marker_object_points(length: f64) -> [[f64; 3]; 4] {
     square_object_points(length).map(|v| [v.x, v.y, v.z])
 }
+
+/// Pixel positions of the marker's origin and the ends of its x, y and z axes (each
+/// `axis_length` long), for drawing as OpenCV's `drawFrameAxes` does (x red, y green, z blue).
+pub fn axes_in_image(
+    camera: &Camera,
+    rvec: [f64; 3],
+    tvec: [f64; 3],
+    axis_length: f64,
+) -> [[f64; 2]; 4] {
+    let l = axis_length;
+    let p = camera.project_points(
+        rvec,
+        tvec,
+        &[[0.0, 0.0, 0.0], [l, 0.0, 0.0], [0.0, l, 0.0], [0.0, 0.0, l]],
+    );
+    [p[0], p[1], p[2], p[3]]
+}

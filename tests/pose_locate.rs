@@ -260,3 +260,32 @@ fn previous_pose_resolves_ambiguous_flips() {
     );
     assert!(flips_with < flips_without);
 }
+
+#[test]
+fn mount_spec_and_axes() {
+    let m = CameraMount::parse("0.1, 0, 0.25").unwrap();
+    assert_eq!(m, CameraMount::forward_facing([0.1, 0.0, 0.25]));
+    // The optical axis of a forward-facing camera is the robot's x axis.
+    assert!((m.robot_from_camera.rotation * Vector3::z() - Vector3::x()).norm() < 1e-15);
+    // Pitched 20° down: the optical axis points forward and down (REP-103: z up).
+    let d = CameraMount::parse("0,0,0,0,20,0")
+        .unwrap()
+        .robot_from_camera
+        .rotation
+        * Vector3::z();
+    assert!(
+        (d - Vector3::new(20f64.to_radians().cos(), 0.0, -20f64.to_radians().sin())).norm() < 1e-12
+    );
+    assert!(CameraMount::parse("1,2").unwrap_err().contains("got 2"));
+    assert!(CameraMount::parse("a,b,c").is_err());
+    // Axes of a marker straight ahead: x to the right in the image, y up (smaller row), z toward the camera.
+    let cam = Camera::new(640, 480, 600.0, 600.0, 320.0, 240.0, &[]).unwrap();
+    let [o, x, y, z] = markerloc::pose::axes_in_image(
+        &cam,
+        [std::f64::consts::PI, 0.0, 0.0],
+        [0.0, 0.0, 1.0],
+        0.1,
+    );
+    assert!((o[0] - 320.0).abs() < 1e-9 && (o[1] - 240.0).abs() < 1e-9);
+    assert!(x[0] > o[0] + 50.0 && y[1] < o[1] - 50.0 && (z[0] - o[0]).abs() < 1e-9);
+}
