@@ -154,3 +154,25 @@ fn bad_files_say_file_key_line_and_expectation() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+proptest::proptest! {
+    /// Untrusted files never panic the parser: arbitrary text, and a valid file with a slice cut
+    /// out or a character replaced, give Ok or an Err — nothing else.
+    #[test]
+    fn parser_never_panics(junk in "\\PC{0,200}", cut in 0usize..400, len in 0usize..40, ch in proptest::char::any()) {
+        let _ = parse_camera(&junk);
+        let good = std::fs::read_to_string(manifest().join("tests/fixtures/camera_cv2_calibration.yml")).unwrap();
+        let chars: Vec<char> = good.chars().collect();
+        let a = cut.min(chars.len());
+        let b = (a + len).min(chars.len());
+        let cutout: String = chars[..a].iter().chain(&chars[b..]).collect();
+        let _ = parse_camera(&cutout);
+        let replaced: String = chars.iter().enumerate().map(|(i, c)| if i == a { ch } else { *c }).collect();
+        let _ = parse_camera(&replaced);
+        let ros = to_ros_yaml(&Camera::new(64, 48, 50.0, 50.0, 32.0, 24.0, &[0.1, 0.0, 0.0, 0.0, 0.0]).unwrap(), "c");
+        let rc: Vec<char> = ros.chars().collect();
+        let a = cut.min(rc.len());
+        let b = (a + len).min(rc.len());
+        let _ = parse_camera(&rc[..a].iter().chain(&rc[b..]).collect::<String>());
+    }
+}

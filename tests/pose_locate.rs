@@ -289,3 +289,28 @@ fn mount_spec_and_axes() {
     assert!((o[0] - 320.0).abs() < 1e-9 && (o[1] - 240.0).abs() < 1e-9);
     assert!(x[0] > o[0] + 50.0 && y[1] < o[1] - 50.0 && (z[0] - o[0]).abs() < 1e-9);
 }
+
+proptest::proptest! {
+    /// Any corners — degenerate, huge, non-finite — give Some or None, never a panic, and a
+    /// returned pose is finite with the marker in front of the camera.
+    #[test]
+    fn pose_never_panics(c in proptest::array::uniform8(proptest::num::f32::ANY), length in proptest::num::f64::ANY) {
+        let corners = [[c[0], c[1]], [c[2], c[3]], [c[4], c[5]], [c[6], c[7]]];
+        if let Some(m) = estimate_marker_pose(&corners, length, &webcam(), &PoseOptions::default(), None) {
+            proptest::prop_assert!(m.tvec.iter().chain(&m.rvec).all(|v| v.is_finite()) && m.tvec[2] > 0.0);
+        }
+    }
+
+    #[test]
+    fn plausible_corners_give_a_pose(x in 50f32..550.0, y in 50f32..400.0, s in 8f32..80.0, k in -0.3f32..0.3) {
+        let corners = [[x, y], [x + s, y + k * s], [x + s + k * s, y + s], [x - k * s, y + s - k * s]];
+        let m = estimate_marker_pose(&corners, 0.1, &webcam(), &PoseOptions::default(), None);
+        proptest::prop_assert!(m.is_some());
+    }
+
+    #[test]
+    fn map_parser_never_panics(junk in "\\PC{0,200}") {
+        let _ = MarkerMap::from_toml_str(&junk);
+        let _ = MarkerMap::from_json_str(&junk);
+    }
+}
