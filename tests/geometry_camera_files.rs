@@ -60,8 +60,9 @@ fn reads_the_opencv_tutorial_files() {
     assert_eq!((c.fx, c.cx, c.dist_len), (628.158, 324.099, 5));
     let c = load_camera(&dir.join("tutorial_camera_charuco.yml")).unwrap();
     assert_eq!((c.width, c.height), (640, 480));
-    assert_eq!(c.fy, 4.5676707935146891e+02);
-    assert_eq!(c.dist[4], 2.9542589406810080e+00);
+    // The file's text, parsed the standard way: the reader must not lose digits.
+    assert_eq!(c.fy, "4.5676707935146891e+02".parse::<f64>().unwrap());
+    assert_eq!(c.dist[4], "2.9542589406810080e+00".parse::<f64>().unwrap());
 }
 
 #[test]
@@ -152,4 +153,26 @@ fn bad_files_say_file_key_line_and_expectation() {
         "{e}"
     );
     std::fs::remove_dir_all(&dir).ok();
+}
+
+proptest::proptest! {
+    /// Untrusted files never panic the parser: arbitrary text, and a valid file with a slice cut
+    /// out or a character replaced, give Ok or an Err — nothing else.
+    #[test]
+    fn parser_never_panics(junk in "\\PC{0,200}", cut in 0usize..400, len in 0usize..40, ch in proptest::char::any()) {
+        let _ = parse_camera(&junk);
+        let good = std::fs::read_to_string(manifest().join("tests/fixtures/camera_cv2_calibration.yml")).unwrap();
+        let chars: Vec<char> = good.chars().collect();
+        let a = cut.min(chars.len());
+        let b = (a + len).min(chars.len());
+        let cutout: String = chars[..a].iter().chain(&chars[b..]).collect();
+        let _ = parse_camera(&cutout);
+        let replaced: String = chars.iter().enumerate().map(|(i, c)| if i == a { ch } else { *c }).collect();
+        let _ = parse_camera(&replaced);
+        let ros = to_ros_yaml(&Camera::new(64, 48, 50.0, 50.0, 32.0, 24.0, &[0.1, 0.0, 0.0, 0.0, 0.0]).unwrap(), "c");
+        let rc: Vec<char> = ros.chars().collect();
+        let a = cut.min(rc.len());
+        let b = (a + len).min(rc.len());
+        let _ = parse_camera(&rc[..a].iter().chain(&rc[b..]).collect::<String>());
+    }
 }
