@@ -21,6 +21,10 @@ enum Command {
     Demo(cli::demo::Args),
     /// Detect markers in images: one JSON line per image (id, corners, hamming).
     Detect(cli::detect::Args),
+    /// Marker poses in the camera (rvec/tvec) and the camera's position in each marker.
+    Pose(Box<cli::pose::Args>),
+    /// The robot's pose in marker coordinates, or in the world with a marker map.
+    Locate(Box<cli::locate::Args>),
     /// Benchmarks (`bench detect`: detection time per image).
     #[command(subcommand)]
     Bench(cli::bench::Bench),
@@ -39,11 +43,14 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    restore_sigpipe();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Dictionaries => cli::dictionaries::run(),
         Command::Demo(a) => cli::demo::run(a),
         Command::Detect(a) => cli::detect::run(a),
+        Command::Pose(a) => cli::pose::run(*a),
+        Command::Locate(a) => cli::locate::run(*a),
         Command::Bench(b) => cli::bench::run(b),
         Command::Marker(a) => cli::marker::run(a),
         Command::Charuco(a) => cli::charuco::run(a),
@@ -57,5 +64,16 @@ fn main() -> std::process::ExitCode {
             eprintln!("markerloc: error: {e:#}");
             std::process::ExitCode::from(2)
         }
+    }
+}
+
+/// `markerloc detect … | head` must end quietly when the reader goes away, as Unix tools do,
+/// instead of panicking on the failed write: restore the default SIGPIPE action that the Rust
+/// runtime replaces with "ignore".
+fn restore_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: called first thing in main, before any thread exists; SIG_DFL is a valid action.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }

@@ -62,7 +62,6 @@ pub fn annotate(img: &ImageView, markers: &[Marker], dicts: &[Dictionary]) -> Ca
         c.polygon(&pts, 1.5 * scale, GREEN);
         c.dot(pts[0][0], pts[0][1], 3.0 * scale, RED);
         let cx = pts.iter().map(|p| p[0]).sum::<f64>() / 4.0;
-        let cy = pts.iter().map(|p| p[1]).sum::<f64>() / 4.0;
         let label = if dicts.len() > 1 {
             format!("{}:{}", dict_short(&dicts[m.dict].name), m.id)
         } else {
@@ -70,8 +69,16 @@ pub fn annotate(img: &ImageView, markers: &[Marker], dicts: &[Dictionary]) -> Ca
         };
         let s = scale as usize * 2;
         let w = Canvas::text_width(&label, s) as f64;
-        let (tx, ty) = (cx - w / 2.0, cy - 3.5 * s as f64);
-        c.fill_rect(tx - s as f64, ty - s as f64, w + s as f64, 9.0 * s as f64, [0, 0, 0]);
+        // Above the marker, so the marker (and any axes drawn on it) stays visible.
+        let top = pts.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min);
+        let (tx, ty) = (cx - w / 2.0, (top - 9.0 * s as f64).max(s as f64));
+        c.fill_rect(
+            tx - s as f64,
+            ty - s as f64,
+            w + s as f64,
+            9.0 * s as f64,
+            [0, 0, 0],
+        );
         c.text(tx, ty, &label, s, YELLOW);
     }
     c

@@ -7,6 +7,8 @@ pub mod demo;
 pub mod detect;
 pub mod dictionaries;
 pub mod dictionary;
+pub mod locate;
 pub mod marker;
+pub mod pose;
 pub mod sheet;
 pub mod synth;
