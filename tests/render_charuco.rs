@@ -176,7 +176,7 @@ fn geometry_and_legacy_pattern_match_opencv() {
                 "{what}: corner {i}"
             );
         }
-        if b.legacy && b.rows % 2 == 0 {
+        if b.legacy && b.rows.is_multiple_of(2) {
             legacy_even_seen = true;
             // The legacy layout with even rows puts marker 0 in the top-left square.
             assert!(b.has_marker(0, 0), "{what}");

@@ -35,9 +35,11 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
         .iter()
         .map(|d| Dictionary::resolve(d))
         .collect::<anyhow::Result<Vec<_>>>()?;
-    let mut p = DetectorParams::default();
-    p.threads = a.threads.max(1);
-    p.detect_inverted_marker = a.inverted;
+    let mut p = DetectorParams {
+        threads: a.threads.max(1),
+        detect_inverted_marker: a.inverted,
+        ..DetectorParams::default()
+    };
     if let Some(r) = a.error_correction_rate {
         p.error_correction_rate = r;
     }

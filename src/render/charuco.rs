@@ -104,7 +104,7 @@ impl CharucoBoard {
     }
 
     fn legacy_layout(&self) -> bool {
-        self.legacy && self.rows % 2 == 0
+        self.legacy && self.rows.is_multiple_of(2)
     }
 
     /// Whether square (x, y) (column, row) holds a marker (white square) in OpenCV's layout.

@@ -190,7 +190,7 @@ pub(crate) fn rasterise(spec: &SceneSpec, bg: &GrayImage) -> anyhow::Result<Vec<
                 let mut best: Option<(f64, f32)> = None;
                 for s in here.iter() {
                     if let Some((z, g)) = s.hit(&d) {
-                        if best.map_or(true, |(bz, _)| z < bz) {
+                        if best.is_none_or(|(bz, _)| z < bz) {
                             best = Some((z, g));
                         }
                     }

@@ -121,7 +121,7 @@ pub fn procedural(width: usize, height: usize, seed: u64, clutter: f64) -> GrayI
         c.paint(&shape, |lx, ly| {
             let r = lx.abs().max(ly.abs()); // 0..1 in the square's normalised frame
             let band = ((1.0 - r) / thick) as usize;
-            (band < 2 * rings).then_some(if band % 2 == 0 { a } else { b })
+            (band < 2 * rings).then_some(if band.is_multiple_of(2) { a } else { b })
         });
     }
     for _ in 0..count(10.0, &mut rng) {
