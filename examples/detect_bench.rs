@@ -60,7 +60,7 @@ fn main() -> anyhow::Result<()> {
         let mut sorted = times.clone();
         sorted.sort_by(f64::total_cmp);
         let med = sorted[sorted.len() / 2];
-        let st = stages[times.iter().position(|&t| t == med).unwrap_or(0)];
+        let st = stages[times.iter().position(|&t| t == sorted[0]).unwrap_or(0)];
         let markers: Vec<String> = det
             .detect(view)
             .iter()
@@ -80,9 +80,10 @@ fn main() -> anyhow::Result<()> {
             })
             .collect();
         println!(
-            "{{\"image\":{:?},\"ms\":{:.4},\"stages_ms\":[{:.4},{:.4},{:.4},{:.4},{:.4}],\"candidates\":{},\"markers\":[{}]}}",
+            "{{\"image\":{:?},\"ms\":{:.4},\"min_ms\":{:.4},\"stages_ms\":[{:.4},{:.4},{:.4},{:.4},{:.4}],\"candidates\":{},\"markers\":[{}]}}",
             path,
             med,
+            sorted[0],
             st.threshold.as_secs_f64() * 1e3,
             st.contours.as_secs_f64() * 1e3,
             st.quads.as_secs_f64() * 1e3,

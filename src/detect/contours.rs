@@ -14,7 +14,15 @@ use std::ops::Range;
 #[derive(Default)]
 pub struct Contours {
     pub points: Vec<[i32; 2]>,
-    pub contours: Vec<Range<usize>>,
+    pub contours: Vec<Contour>,
+}
+
+/// One border: its points in [`Contours::points`], and whether it is a hole border (the boundary
+/// of a light region inside a dark one) or an outer border (of a dark region).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Contour {
+    pub range: Range<usize>,
+    pub hole: bool,
 }
 
 /// 8-neighbourhood, counter-clockwise on screen starting east (OpenCV's `CodeDeltas`).
@@ -41,10 +49,11 @@ impl Contours {
                 if p == 0 {
                     // Skip light runs eight pixels at a time.
                     if x + 8 <= w + 1 {
-                        let word = u64::from_ne_bytes(data[i..i + 8].try_into().unwrap_or([1; 8]));
-                        if word == 0 {
-                            x += 8;
-                            continue;
+                        if let Some(word) = data.get(i..i + 8) {
+                            if word == [0u8; 8] {
+                                x += 8;
+                                continue;
+                            }
                         }
                     }
                     x += 1;
@@ -62,7 +71,10 @@ impl Contours {
                     let ok = follow(data, i, is_hole, &offs, stride, max_len, &mut self.points);
                     let n = self.points.len() - first;
                     if ok && n >= min_len && n <= max_len {
-                        self.contours.push(first..self.points.len());
+                        self.contours.push(Contour {
+                            range: first..self.points.len(),
+                            hole: is_hole,
+                        });
                     } else {
                         self.points.truncate(first);
                     }
@@ -85,8 +97,9 @@ fn follow(
     out: &mut Vec<[i32; 2]>,
 ) -> bool {
     let first = out.len();
-    let at = |i: usize| [(i % stride) as i32 - 1, (i / stride) as i32 - 1];
     let step = |i: usize, s: usize| (i as isize + offs[s]) as usize;
+    // Image coordinates of i0 (padded index minus the frame); updated incrementally below.
+    let (mut x, mut y) = ((i0 % stride) as i32 - 1, (i0 / stride) as i32 - 1);
     // Look clockwise from the light neighbour for the first dark one.
     let s_end = if is_hole { 0 } else { 4 };
     let mut s = s_end;
@@ -101,7 +114,7 @@ fn follow(
     if data[i1] == 0 {
         // Isolated pixel.
         data[i0] = 3;
-        out.push(at(i0));
+        out.push([x, y]);
         return true;
     }
     let mut i3 = i0;
@@ -124,12 +137,14 @@ fn follow(
         }
         len += 1;
         if len <= max_len {
-            out.push(at(i3));
+            out.push([x, y]);
         }
         if i4 == i0 && i3 == i1 {
             break;
         }
         i3 = i4;
+        x += DX[s] as i32;
+        y += DY[s] as i32;
         s = (s + 4) & 7;
     }
     len <= max_len || {
@@ -173,13 +188,14 @@ mod tests {
             1,
         );
         assert_eq!(c.contours.len(), 2);
-        let outer = &c.points[c.contours[0].clone()];
+        let outer = &c.points[c.contours[0].range.clone()];
         // Outer border of a 4x4 ring: its 12 border pixels, starting top-left.
         assert_eq!(outer.len(), 12);
+        assert!(!c.contours[0].hole && c.contours[1].hole);
         assert_eq!(outer[0], [1, 1]);
         // Traced counter-clockwise on screen? OpenCV's outer borders go down first (y grows).
         assert_eq!(outer[1], [1, 2]);
-        let hole = &c.points[c.contours[1].clone()];
+        let hole = &c.points[c.contours[1].range.clone()];
         assert_eq!(hole.len(), 8);
     }
 

@@ -170,6 +170,9 @@ impl Detector {
                 t.quads += t2.elapsed();
             }
         }
+        if p.adaptive_thresh_win_size_min < p.adaptive_thresh_win_size_max {
+            drop_repeats(&mut self.candidates);
+        }
         t.candidates = self.candidates.len();
 
         // 4. Decode every candidate (in parallel when asked; the order of results is fixed).
@@ -246,7 +249,7 @@ impl Detector {
 
 /// Two decoded candidates closer than `rate` × the smaller perimeter (mean corner distance, best
 /// cyclic alignment) are one marker seen twice: the outer and inner edge of its border, or two
-/// threshold windows. Keep the clearly larger one; between near-equal ones, the lower Hamming
+/// threshold windows. Keep the one whose contour kind fits its polarity, then the clearly larger one; between near-equal ones, the lower Hamming
 /// distance, then the larger.
 fn resolve_overlaps(found: &mut [Found], rate: f64) {
     for i in 0..found.len() {
@@ -261,7 +264,14 @@ fn resolve_overlaps(found: &mut [Found], rate: f64) {
             }
             let (pa, pb) = (a.perimeter, b.perimeter);
             let (ha, hb) = (found[i].dec.hamming, found[j].dec.hamming);
-            let keep_a = if pa > 1.1 * pb {
+            // A dark-bordered marker's edge is an outer border, a light-bordered one's a hole.
+            let (ra, rb) = (
+                a.hole == found[i].dec.inverted,
+                b.hole == found[j].dec.inverted,
+            );
+            let keep_a = if ra != rb {
+                ra
+            } else if pa > 1.1 * pb {
                 true
             } else if pb > 1.1 * pa {
                 false
@@ -277,6 +287,22 @@ fn resolve_overlaps(found: &mut [Found], rate: f64) {
             }
         }
     }
+}
+
+/// Several threshold windows find the same quad again and again: keep the first of candidates
+/// whose corners lie (on average) within 0.3 px of another's (decoding it twice would give the same).
+fn drop_repeats(c: &mut Vec<Candidate>) {
+    let mut kept = 0;
+    for i in 0..c.len() {
+        let dup = c[..kept].iter().any(|k| {
+            k.hole == c[i].hole && mean_corner_dist2(&k.corners, &c[i].corners) < 0.3 * 0.3
+        });
+        if !dup {
+            c[kept] = c[i];
+            kept += 1;
+        }
+    }
+    c.truncate(kept);
 }
 
 fn mean_corner_dist2(a: &[[f32; 2]; 4], b: &[[f32; 2]; 4]) -> f32 {

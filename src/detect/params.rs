@@ -20,11 +20,11 @@ pub enum CornerRefinement {
 /// candidate's perimeter exactly as in OpenCV.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DetectorParams {
-    /// Smallest adaptive-threshold window (odd, ≥ 3). OpenCV thresholds the image once per window
-    /// size from min to max in `step` increments (3, 13, 23 by default), which is most of its run
-    /// time. Measured here, one window of 15 px (min = max = 15) keeps recall on every real photo
-    /// and small tag we have (see the crate's detect tests and `scripts/bench_detect_vs_opencv.py`),
-    /// so the default is a single pass; set min < max for OpenCV's multi-pass behaviour.
+    /// Smallest adaptive-threshold window (odd, ≥ 3). The image is thresholded once per window
+    /// size from min to max in `step` increments, OpenCV's 3, 13, 23 by default. Measured on the
+    /// AprilTag photos (25 + 12 + 10 tags) a single window loses tags that another finds (15 px:
+    /// 13 / 11 / 9 tags, 21 px: 19 / 10 / 7, OpenCV: 15 / 12 / 9, these three windows: 22 / 13 /
+    /// 11), so the three passes stay; each pass is cheap (box sums, see `threshold`).
     pub adaptive_thresh_win_size_min: usize,
     /// Largest adaptive-threshold window (odd, ≤ 255; box sums are kept in 16 bits).
     pub adaptive_thresh_win_size_max: usize,
@@ -77,8 +77,8 @@ pub struct DetectorParams {
 impl Default for DetectorParams {
     fn default() -> Self {
         Self {
-            adaptive_thresh_win_size_min: 15,
-            adaptive_thresh_win_size_max: 15,
+            adaptive_thresh_win_size_min: 3,
+            adaptive_thresh_win_size_max: 23,
             adaptive_thresh_win_size_step: 10,
             adaptive_thresh_constant: 7.0,
             min_marker_perimeter_rate: 0.03,

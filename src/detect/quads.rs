@@ -10,6 +10,8 @@ use super::contours::Contours;
 pub struct Candidate {
     pub corners: [[f32; 2]; 4],
     pub perimeter: f32,
+    /// From a hole border (light region in a dark one): where an inverted marker's edge is.
+    pub hole: bool,
 }
 
 /// Limits of the quad test, from [`super::DetectorParams`].
@@ -32,8 +34,9 @@ impl Quads {
     /// Append every contour of `contours` that passes as a quad to `out`.
     pub fn extract(&mut self, contours: &Contours, lim: &QuadLimits, out: &mut Vec<Candidate>) {
         for r in &contours.contours {
-            let pts = &contours.points[r.clone()];
-            if let Some(c) = self.quad(pts, lim) {
+            let pts = &contours.points[r.range.clone()];
+            if let Some(mut c) = self.quad(pts, lim) {
+                c.hole = r.hole;
                 out.push(c);
             }
         }
@@ -90,6 +93,7 @@ impl Quads {
         Some(Candidate {
             corners,
             perimeter: n as f32,
+            hole: false,
         })
     }
 }
@@ -168,6 +172,7 @@ fn approx_closed(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::detect::contours::Contour;
 
     fn square_contour(x0: i32, y0: i32, s: i32) -> Vec<[i32; 2]> {
         let mut v = vec![];
@@ -190,7 +195,10 @@ mod tests {
     fn square_becomes_clockwise_candidate() {
         let pts = square_contour(10, 20, 30);
         let c = Contours {
-            contours: vec![0..pts.len()],
+            contours: vec![Contour {
+                range: 0..pts.len(),
+                hole: false,
+            }],
             points: pts,
         };
         let lim = QuadLimits {

@@ -1,0 +1,77 @@
+//! `Detector::detect` does not allocate once it has seen a frame of the same size: a counting
+//! global allocator checks the second call on a frame with markers and clutter.
+
+mod detect_util;
+
+use detect_util::*;
+use markerloc::detect::{Detector, DetectorParams};
+use markerloc::dictionary::Dictionary;
+use markerloc::image::GrayImage;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+struct Counting;
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static A: Counting = Counting;
+
+#[test]
+fn second_detect_on_same_size_does_not_allocate() {
+    let dict = Dictionary::predefined("DICT_4X4_50").unwrap();
+    // A scene: noise texture, a few markers drawn from the dictionary's bits, some dark squares.
+    let (w, h) = (320, 240);
+    let mut img = GrayImage::filled(w, h, 200);
+    let mut seed = 12345u64;
+    for v in img.data_mut() {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        *v = 150 + (seed >> 58) as u8;
+    }
+    for (k, id) in [3usize, 17, 41].iter().enumerate() {
+        let bits = dict.bits(*id).unwrap();
+        let mut m = GrayImage::filled(6, 6, 0);
+        for r in 0..4 {
+            for c in 0..4 {
+                m.set(c + 1, r + 1, if bits[r * 4 + c] { 255 } else { 0 });
+            }
+        }
+        let x = 20.0 + 95.0 * k as f64;
+        let quad = [
+            [x, 60.0],
+            [x + 70.0, 65.0],
+            [x + 66.0, 140.0],
+            [x - 2.0, 132.0],
+        ];
+        warp_onto(&mut img, &m, &marker_to_quad(6, quad), 3);
+    }
+    let mut det = Detector::new(vec![dict], DetectorParams::default()).unwrap();
+    let view = img.view().unwrap();
+    let first = det.detect(view).len();
+    assert_eq!(first, 3);
+    let before = ALLOCS.load(Ordering::SeqCst);
+    let second = det.detect(view).len();
+    let after = ALLOCS.load(Ordering::SeqCst);
+    assert_eq!(second, 3);
+    assert_eq!(
+        after - before,
+        0,
+        "detect allocated {} times on the second frame",
+        after - before
+    );
+}

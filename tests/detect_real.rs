@@ -1,0 +1,251 @@
+//! Real photographs from ../shared/data: OpenCV's tutorial photos (gold corners from OpenCV's
+//! tests, custom dictionary), AprilTag's regression photos (reference detector corners), the
+//! marker-free backgrounds (no detection at all), and threads = 4 equal to threads = 1.
+
+mod detect_util;
+
+use detect_util::*;
+use markerloc::detect::{CornerRefinement, Detector, DetectorParams, Marker};
+use markerloc::dictionary::{predefined_names, Dictionary};
+use markerloc::image::io::load_gray;
+use serde_json::Value;
+use std::path::Path;
+
+fn jsonl(p: &Path) -> Vec<Value> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn corners(v: &Value) -> [[f64; 2]; 4] {
+    std::array::from_fn(|i| [v[i][0].as_f64().unwrap(), v[i][1].as_f64().unwrap()])
+}
+
+fn tutorial_dict(base: &Path, image: &str) -> Dictionary {
+    let spec: Value =
+        serde_json::from_str(&std::fs::read_to_string(base.join("detect_spec.json")).unwrap())
+            .unwrap();
+    let name = spec["per_image"][image]
+        .as_str()
+        .unwrap_or(spec["default_dict"].as_str().unwrap());
+    match name.strip_prefix("custom:") {
+        Some(file) => Dictionary::load(&base.join(file)).unwrap(),
+        None => Dictionary::predefined(name).unwrap(),
+    }
+}
+
+fn detect(img: &Path, dict: Dictionary, params: DetectorParams) -> Vec<Marker> {
+    let g = load_gray(img).unwrap();
+    let mut det = Detector::new(vec![dict], params).unwrap();
+    det.detect(g.view().unwrap()).to_vec()
+}
+
+#[test]
+fn tutorial_photos_match_gold_corners() {
+    let Some(base) = shared("data/opencv_aruco_tutorial") else {
+        return;
+    };
+    for gold in jsonl(&base.join("gt_gold_corners.jsonl")) {
+        let image = gold["image"].as_str().unwrap();
+        let dict = tutorial_dict(&base, image);
+        let Some(markers) = gold["markers"].as_array() else {
+            // Diamonds: only the multiset of ids is known (OpenCV's test finds all 12).
+            if let Some(want) = gold["expected_ids_multiset"].as_array() {
+                let mut want: Vec<u32> = want.iter().map(|v| v.as_u64().unwrap() as u32).collect();
+                let mut got: Vec<u32> = detect(&base.join(image), dict, DetectorParams::default())
+                    .iter()
+                    .map(|m| m.id)
+                    .collect();
+                want.sort();
+                got.sort();
+                assert_eq!(got, want, "{image}");
+            }
+            continue;
+        };
+        for (refine, tol) in [
+            (CornerRefinement::None, 2.0),
+            (CornerRefinement::Lines, 1.5),
+        ] {
+            let p = DetectorParams {
+                corner_refinement: refine,
+                ..Default::default()
+            };
+            let got = detect(&base.join(image), dict.clone(), p);
+            assert_eq!(got.len(), markers.len(), "{image} {refine:?}: {got:?}");
+            for g in markers {
+                let id = g["id"].as_u64().unwrap() as u32;
+                let want = corners(&g["corners"]);
+                let m = got
+                    .iter()
+                    .find(|m| m.id == id)
+                    .unwrap_or_else(|| panic!("{image}: id {id} missing"));
+                for (c, w) in m.corners.iter().zip(&want) {
+                    let e = (c[0] as f64 - w[0]).abs().max((c[1] as f64 - w[1]).abs());
+                    assert!(e <= tol, "{image} {refine:?} id {id}: {c:?} vs gold {w:?}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn tutorial_photos_find_every_marker_opencv_finds() {
+    let Some(base) = shared("data/opencv_aruco_tutorial") else {
+        return;
+    };
+    for cv in jsonl(&base.join("opencv_detect.jsonl")) {
+        let image = cv["image"].as_str().unwrap();
+        let got = detect(
+            &base.join(image),
+            tutorial_dict(&base, image),
+            DetectorParams::default(),
+        );
+        let mut ours: Vec<u32> = got.iter().map(|m| m.id).collect();
+        let mut theirs: Vec<u32> = cv["markers"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| m["id"].as_u64().unwrap() as u32)
+            .collect();
+        ours.sort();
+        theirs.sort();
+        // Every id OpenCV finds, as often as it finds it (we may find more: see the diamonds).
+        for id in &theirs {
+            let (a, b) = (
+                ours.iter().filter(|x| *x == id).count(),
+                theirs.iter().filter(|x| *x == id).count(),
+            );
+            assert!(a >= b, "{image}: id {id} found {a} times, OpenCV {b}");
+        }
+        // Same markers at the same place (OpenCV's NONE corners are pixel centres: within 1.5 px).
+        for m in cv["markers"].as_array().unwrap() {
+            let want = corners(&m["corners"]);
+            let id = m["id"].as_u64().unwrap() as u32;
+            let best = got
+                .iter()
+                .filter(|g| g.id == id)
+                .map(|g| {
+                    (0..4)
+                        .map(|k| dist(g.corners[k], want[k]))
+                        .fold(0.0, f64::max)
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert!(best < 2.0, "{image} id {id}: {best}");
+        }
+    }
+}
+
+#[test]
+fn apriltag_photos_find_at_least_the_tags_opencv_finds() {
+    let Some(base) = shared("data/apriltag_test_data") else {
+        return;
+    };
+    let dict = Dictionary::predefined("DICT_APRILTAG_36h11").unwrap();
+    let cv = jsonl(&base.join("opencv_detect.jsonl"));
+    for line in &cv {
+        let image = line["image"].as_str().unwrap();
+        let gt_text = std::fs::read_to_string(base.join(image.replace(".jpg", ".txt"))).unwrap();
+        let gt: Vec<(u32, [[f64; 2]; 4])> = gt_text
+            .lines()
+            .filter(|l| !l.trim().is_empty())
+            .map(|l| {
+                let nums: Vec<f64> = l
+                    .replace(['(', ')', ','], " ")
+                    .split_whitespace()
+                    .map(|t| t.parse().unwrap())
+                    .collect();
+                (
+                    nums[0] as u32,
+                    std::array::from_fn(|k| [nums[1 + 2 * k], nums[2 + 2 * k]]),
+                )
+            })
+            .collect();
+        let ours = detect(&base.join(image), dict.clone(), DetectorParams::default());
+        let theirs: Vec<(u32, [[f32; 2]; 4])> = line["markers"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| {
+                let c = corners(&m["corners"]);
+                (
+                    m["id"].as_u64().unwrap() as u32,
+                    c.map(|p| [p[0] as f32, p[1] as f32]),
+                )
+            })
+            .collect();
+        let count = |dets: &[(u32, [[f32; 2]; 4])]| {
+            gt.iter()
+                .filter(|(id, c)| {
+                    dets.iter()
+                        .any(|(i, d)| i == id && max_dist_any_order(d, c) < 5.0)
+                })
+                .count()
+        };
+        let ours_v: Vec<(u32, [[f32; 2]; 4])> = ours.iter().map(|m| (m.id, m.corners)).collect();
+        let (n_ours, n_cv) = (count(&ours_v), count(&theirs));
+        eprintln!(
+            "{image}: GT {} tags, ours {n_ours}, OpenCV {n_cv}",
+            gt.len()
+        );
+        assert!(n_ours >= n_cv, "{image}: ours {n_ours} < OpenCV {n_cv}");
+        // Every one of our detections that lies on a GT tag has the GT id.
+        for m in &ours {
+            for (id, c) in &gt {
+                if max_dist_any_order(&m.corners, c) < 5.0 {
+                    assert_eq!(m.id, *id, "{image}: wrong id at {:?}", m.corners);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn backgrounds_have_no_markers_in_any_dictionary() {
+    let Some(dir) = shared("data/backgrounds/robo_industrial") else {
+        return;
+    };
+    let dicts: Vec<Dictionary> = predefined_names()
+        .iter()
+        .map(|n| Dictionary::predefined(n).unwrap())
+        .collect();
+    let mut det = Detector::new(dicts, DetectorParams::default()).unwrap();
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "png") {
+            let g = load_gray(&p).unwrap();
+            let m = det.detect(g.view().unwrap());
+            assert!(m.is_empty(), "{}: {m:?}", p.display());
+            n += 1;
+        }
+    }
+    assert!(n > 0, "no background images read");
+}
+
+#[test]
+fn four_threads_give_the_same_markers_as_one() {
+    let Some(base) = shared("data/opencv_aruco_tutorial") else {
+        return;
+    };
+    for image in [
+        "images/choriginal.jpg",
+        "images/gboriginal.jpg",
+        "images/singlemarkersoriginal.jpg",
+    ] {
+        let one = detect(
+            &base.join(image),
+            tutorial_dict(&base, image),
+            DetectorParams::default(),
+        );
+        let p = DetectorParams {
+            threads: 4,
+            ..Default::default()
+        };
+        let four = detect(&base.join(image), tutorial_dict(&base, image), p);
+        assert!(!one.is_empty());
+        assert_eq!(one, four, "{image}");
+    }
+}
