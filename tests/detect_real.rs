@@ -145,6 +145,7 @@ fn apriltag_photos_find_at_least_the_tags_opencv_finds() {
     };
     let dict = Dictionary::predefined("DICT_APRILTAG_36h11").unwrap();
     let cv = jsonl(&base.join("opencv_detect.jsonl"));
+    let (mut total_ours, mut total_cv) = (0, 0);
     for line in &cv {
         let image = line["image"].as_str().unwrap();
         let gt_text = std::fs::read_to_string(base.join(image.replace(".jpg", ".txt"))).unwrap();
@@ -200,6 +201,12 @@ fn apriltag_photos_find_at_least_the_tags_opencv_finds() {
             }
         }
     }
+    // Over the data set (one very oblique 28 px tag of the first photo is found by OpenCV only;
+    // we find six more on the second photo).
+    assert!(
+        total_ours >= total_cv,
+        "GT tags found: ours {total_ours} < OpenCV {total_cv}"
+    );
 }
 
 #[test]

@@ -46,16 +46,29 @@ impl Contours {
             while x <= w {
                 let i = row0 + x;
                 let p = data[i];
-                if p == 0 {
-                    // Skip light runs eight pixels at a time.
-                    if x + 8 <= w + 1 {
-                        if let Some(word) = data.get(i..i + 8) {
-                            if word == [0u8; 8] {
-                                x += 8;
-                                continue;
-                            }
+                // Skip eight pixels at a time where no border can start: all light, or all
+                // dark with dark neighbours (values are 0..=3, so `v | v >> 1` has bit 0 set
+                // exactly for the non-zero bytes).
+                if x + 9 <= w + 1 {
+                    if let (Some(l), Some(c), Some(r)) = (
+                        data.get(i - 1..i + 7),
+                        data.get(i..i + 8),
+                        data.get(i + 1..i + 9),
+                    ) {
+                        let word = |b: &[u8]| {
+                            let v = u64::from_le_bytes([
+                                b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7],
+                            ]);
+                            (v | v >> 1) & 0x0101_0101_0101_0101
+                        };
+                        let nc = word(c);
+                        if nc == 0 || (nc & word(l) & word(r)) == 0x0101_0101_0101_0101 {
+                            x += 8;
+                            continue;
                         }
                     }
+                }
+                if p == 0 {
                     x += 1;
                     continue;
                 }

@@ -155,6 +155,10 @@ impl Detector {
 
         // 1–3. Threshold, follow borders, keep convex quads (once per window size).
         if w >= 3 && h >= 3 && max_len >= min_len {
+            let t0 = Instant::now();
+            self.threshold
+                .prepare(img, p.window_sizes().max().unwrap_or(3));
+            t.threshold += t0.elapsed();
             for win in p.window_sizes() {
                 let t0 = Instant::now();
                 let bin =

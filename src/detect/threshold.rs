@@ -1,11 +1,11 @@
-//! Adaptive mean threshold in one pass per window size.
+//! Adaptive mean threshold, one cheap pass per window size.
 //!
-//! A pixel is *dark* (1) when it is at least `C` below the mean of the `win × win` box around it
-//! (borders replicated), which is OpenCV's `adaptiveThreshold(MEAN_C, THRESH_BINARY_INV)`.
-//! The box sum is a running column sum (16-bit lanes, SIMD: add the row entering the box, subtract
-//! the one leaving it) followed by a prefix sum along the row, so the cost is a few operations per
-//! pixel whatever the window. The output is written into a binary image padded with one row and
-//! column of zeros on every side, which is exactly what border following wants (no bounds checks).
+//! A pixel is *dark* (1) when it is at least `C` below the rounded mean of the `win × win` box
+//! around it, borders replicated: OpenCV's `adaptiveThreshold(MEAN_C, THRESH_BINARY_INV)`. An
+//! integral image of the border-replicated frame is built once per frame ([`Threshold::prepare`],
+//! rows added with SIMD); every window then costs four loads and a compare per pixel, in `f32`
+//! lanes that are exact for these integers (all < 2^24). The output is a binary image padded
+//! with a frame of zeros, which is what border following wants (no bounds checks).
 
 use crate::image::ImageView;
 
@@ -21,22 +21,61 @@ pub struct BinaryImage<'a> {
 /// Reusable buffers of the threshold stage.
 #[derive(Default)]
 pub struct Threshold {
+    /// Integral image of the frame padded by `pad` replicated pixels on every side, with a
+    /// leading zero row and column: `(h + 2 pad + 1) × (w + 2 pad + 1)`, wrapping `u32`.
+    ii: Vec<u32>,
+    row: Vec<u32>,
+    pad: usize,
     bin: Vec<u8>,
-    bands: Vec<Scratch>,
     width: usize,
     height: usize,
 }
 
-#[derive(Default)]
-struct Scratch {
-    colsum: Vec<u16>,
-    prefix: Vec<u32>,
-}
-
 impl Threshold {
-    /// Threshold `img` with a `win`-pixel box (odd, 3..=255) and constant `c`; with a pool, rows
-    /// are split in bands, one per thread (each band starts its own column sums, so the result
-    /// is bit-identical to one thread).
+    /// Build the integral image of `img` for windows up to `max_win`.
+    pub fn prepare(&mut self, img: ImageView<'_>, max_win: usize) {
+        let (w, h) = (img.width(), img.height());
+        let pad = (max_win | 1).clamp(3, 255) / 2;
+        let (pw, ph) = (w + 2 * pad, h + 2 * pad);
+        let iw = pw + 1;
+        self.pad = pad;
+        self.ii.clear();
+        self.ii.resize(iw * (ph + 1), 0);
+        self.row.clear();
+        self.row.resize(iw, 0);
+        for py in 0..ph {
+            let src = img.row(py.saturating_sub(pad).min(h - 1));
+            let mut acc = 0u32;
+            let row = &mut self.row[1..];
+            let (left, rest) = row.split_at_mut(pad);
+            let (mid, right) = rest.split_at_mut(w);
+            for v in left.iter_mut() {
+                acc = acc.wrapping_add(src[0] as u32);
+                *v = acc;
+            }
+            for (v, &p) in mid.iter_mut().zip(src) {
+                acc = acc.wrapping_add(p as u32);
+                *v = acc;
+            }
+            for v in right.iter_mut() {
+                acc = acc.wrapping_add(src[w - 1] as u32);
+                *v = acc;
+            }
+            let (above, below) = self.ii.split_at_mut((py + 1) * iw);
+            add_rows(&mut below[..iw], &above[py * iw..], &self.row);
+        }
+        let stride = w + 2;
+        if self.width != w || self.height != h || self.bin.len() != stride * (h + 2) {
+            self.bin.clear();
+            self.bin.resize(stride * (h + 2), 0);
+            self.width = w;
+            self.height = h;
+        }
+    }
+
+    /// Threshold the prepared frame with a `win`-pixel box (odd, ≤ the `max_win` of
+    /// [`Threshold::prepare`]) and constant `c`; with a pool, row bands run in parallel (the
+    /// result does not depend on it).
     pub fn run(
         &mut self,
         img: ImageView<'_>,
@@ -45,53 +84,41 @@ impl Threshold {
         pool: Option<&rayon::ThreadPool>,
     ) -> BinaryImage<'_> {
         let (w, h) = (img.width(), img.height());
-        let stride = w + 2;
-        if self.width != w || self.height != h || self.bin.len() != stride * (h + 2) {
-            self.bin.clear();
-            self.bin.resize(stride * (h + 2), 0);
-            self.width = w;
-            self.height = h;
+        if w != self.width
+            || h != self.height
+            || self.pad < win / 2
+            || self.ii.len() < (w + 2 * self.pad + 1) * (h + 2 * self.pad + 1)
+        {
+            self.prepare(img, win);
         }
-        let win = (win | 1).clamp(3, 255);
-        let area = (win * win) as i32;
-        let c_area = (c * area as f64).round() as i32;
+        let stride = w + 2;
+        let r = ((win | 1) / 2).min(self.pad);
+        let area = ((2 * r + 1) * (2 * r + 1)) as f32;
+        // dark ⇔ p ≤ round(sum / area) − c ⇔ p·area + ⌈c⌉·area − (area − 1)/2 ≤ sum (exact).
+        let k = c.ceil() as f32 * area - (area - 1.0) / 2.0;
+        let box_ = BoxParams {
+            ii: &self.ii,
+            iw: w + 2 * self.pad + 1,
+            pad: self.pad,
+            r,
+            area,
+            k,
+        };
+        let interior = &mut self.bin[stride..stride * (h + 1)];
         let nbands = pool
             .map_or(1, |p| p.current_num_threads().clamp(1, 16))
-            .min(h);
-        if self.bands.len() < nbands {
-            self.bands.resize_with(nbands, Scratch::default);
-        }
-        let interior = &mut self.bin[stride..stride * (h + 1)];
+            .min(h.max(1));
         match pool {
-            Some(pool) if nbands > 1 => {
+            Some(pool) if nbands > 1 && h >= 2 * nbands => {
                 let rows_per = h.div_ceil(nbands);
+                let b = &box_;
                 pool.scope(|s| {
-                    let mut rest = interior;
-                    for (b, scratch) in self.bands.iter_mut().take(nbands).enumerate() {
-                        let y0 = b * rows_per;
-                        let y1 = ((b + 1) * rows_per).min(h);
-                        if y0 >= y1 {
-                            break;
-                        }
-                        let (mine, tail) = rest.split_at_mut((y1 - y0) * stride);
-                        rest = tail;
-                        s.spawn(move |_| {
-                            threshold_rows(img, y0, y1, win, area, c_area, scratch, mine, stride)
-                        });
+                    for (band, chunk) in interior.chunks_mut(rows_per * stride).enumerate() {
+                        s.spawn(move |_| b.rows(img, band * rows_per, chunk, stride));
                     }
                 });
             }
-            _ => threshold_rows(
-                img,
-                0,
-                h,
-                win,
-                area,
-                c_area,
-                &mut self.bands[0],
-                interior,
-                stride,
-            ),
+            _ => box_.rows(img, 0, interior, stride),
         }
         BinaryImage {
             data: &mut self.bin,
@@ -102,152 +129,118 @@ impl Threshold {
     }
 }
 
-/// Threshold rows `y0..y1` into `out` (rows of the padded image, starting at row `y0 + 1`).
-#[allow(clippy::too_many_arguments)]
-fn threshold_rows(
-    img: ImageView<'_>,
-    y0: usize,
-    y1: usize,
-    win: usize,
-    area: i32,
-    c_area: i32,
-    s: &mut Scratch,
-    out: &mut [u8],
-    stride: usize,
-) {
-    let (w, h) = (img.width(), img.height());
-    let r = win / 2;
-    let clampy = |y: isize| y.clamp(0, h as isize - 1) as usize;
-    s.colsum.clear();
-    s.colsum.resize(w, 0);
-    for k in -(r as isize)..=(r as isize) {
-        col_add(&mut s.colsum, img.row(clampy(y0 as isize + k)));
-    }
-    s.prefix.clear();
-    s.prefix.resize(w + 2 * r + 1, 0);
-    for y in y0..y1 {
-        if y > y0 {
-            let add = img.row(clampy(y as isize + r as isize));
-            let sub = img.row(clampy(y as isize - r as isize - 1));
-            col_update(&mut s.colsum, add, sub);
+struct BoxParams<'a> {
+    ii: &'a [u32],
+    iw: usize,
+    pad: usize,
+    r: usize,
+    area: f32,
+    k: f32,
+}
+
+impl BoxParams<'_> {
+    /// Threshold image rows `y0..` into `out` (whole padded rows, starting at row `y0 + 1`).
+    fn rows(&self, img: ImageView<'_>, y0: usize, out: &mut [u8], stride: usize) {
+        let w = img.width();
+        let (pad, r, iw) = (self.pad, self.r, self.iw);
+        for (dy, o) in out.chunks_mut(stride).enumerate() {
+            let y = y0 + dy;
+            if y >= img.height() || o.len() < w + 1 {
+                break;
+            }
+            let top = &self.ii[(y + pad - r) * iw..][..iw];
+            let bot = &self.ii[(y + pad + r + 1) * iw..][..iw];
+            let (lo, hi) = (pad - r, pad + r + 1);
+            compare_row(
+                img.row(y),
+                [
+                    &bot[hi..hi + w],
+                    &bot[lo..lo + w],
+                    &top[hi..hi + w],
+                    &top[lo..lo + w],
+                ],
+                self.area,
+                self.k,
+                &mut o[1..w + 1],
+            );
         }
-        // Prefix sums over the row padded by replication; wrapping arithmetic is exact for the
-        // differences we take (each box sum < 2^24).
-        let mut acc = 0u32;
-        let first = s.colsum[0] as u32;
-        let last = s.colsum[w - 1] as u32;
-        let p = &mut s.prefix;
-        let mut i = 1;
-        for _ in 0..r {
-            acc = acc.wrapping_add(first);
-            p[i] = acc;
-            i += 1;
-        }
-        for &v in s.colsum.iter() {
-            acc = acc.wrapping_add(v as u32);
-            p[i] = acc;
-            i += 1;
-        }
-        for _ in 0..r {
-            acc = acc.wrapping_add(last);
-            p[i] = acc;
-            i += 1;
-        }
-        let row = img.row(y);
-        let o = &mut out[(y - y0) * stride + 1..(y - y0) * stride + 1 + w];
-        compare_row(row, &p[win..win + w], &p[..w], area, c_area, o);
     }
 }
 
-/// `out[x] = 1` when `row[x] * area + c_area <= hi[x] - lo[x]` (dark against the box mean).
+/// `out[x] = 1` when `row[x]·area + k ≤ box sum` (dark against the rounded box mean).
 #[inline]
-fn compare_row(row: &[u8], hi: &[u32], lo: &[u32], area: i32, c_area: i32, out: &mut [u8]) {
-    for ((o, &px), (&a, &b)) in out.iter_mut().zip(row).zip(hi.iter().zip(lo)) {
-        let sum = a.wrapping_sub(b) as i32;
-        *o = (px as i32 * area + c_area <= sum) as u8;
+fn compare_row(row: &[u8], s: [&[u32]; 4], area: f32, k: f32, out: &mut [u8]) {
+    let n = out
+        .len()
+        .min(row.len())
+        .min(s.iter().map(|v| v.len()).min().unwrap_or(0));
+    let [a, b, c, d] = s;
+    for i in 0..n {
+        let sum = a[i]
+            .wrapping_sub(b[i])
+            .wrapping_sub(c[i])
+            .wrapping_add(d[i]) as i32 as f32;
+        out[i] = (row[i] as f32 * area + k <= sum) as u8;
     }
 }
 
+/// `out[x] = above[x] + row[x]` (wrapping), SIMD where the target has it.
 #[inline]
-fn col_add(colsum: &mut [u16], row: &[u8]) {
-    for (c, &v) in colsum.iter_mut().zip(row) {
-        *c = c.wrapping_add(v as u16);
+pub(crate) fn add_rows(out: &mut [u32], above: &[u32], row: &[u32]) {
+    let n = out.len().min(above.len()).min(row.len());
+    let done = simd::add_rows(&mut out[..n], &above[..n], &row[..n]);
+    add_rows_scalar(&mut out[done..n], &above[done..n], &row[done..n]);
+}
+
+/// Scalar reference of [`add_rows`] (also the tail of the SIMD path).
+pub(crate) fn add_rows_scalar(out: &mut [u32], above: &[u32], row: &[u32]) {
+    for ((o, &a), &r) in out.iter_mut().zip(above).zip(row) {
+        *o = a.wrapping_add(r);
     }
 }
 
-/// `colsum[x] += add[x] - sub[x]` (wrapping; the true sums fit in 16 bits for windows ≤ 257).
-#[inline]
-pub(crate) fn col_update(colsum: &mut [u16], add: &[u8], sub: &[u8]) {
-    let n = colsum.len().min(add.len()).min(sub.len());
-    let done = simd::col_update(&mut colsum[..n], &add[..n], &sub[..n]);
-    col_update_scalar(&mut colsum[done..n], &add[done..n], &sub[done..n]);
-}
-
-/// Scalar reference of [`col_update`] (also the tail of the SIMD path).
-pub(crate) fn col_update_scalar(colsum: &mut [u16], add: &[u8], sub: &[u8]) {
-    for ((c, &a), &s) in colsum.iter_mut().zip(add).zip(sub) {
-        *c = c.wrapping_add(a as u16).wrapping_sub(s as u16);
-    }
-}
-
-/// Explicit SIMD column update: SSE2 on x86_64 and NEON on aarch64 are part of the baseline of
-/// those targets, so they are chosen at compile time; elsewhere nothing is vectorised here.
+/// Explicit SIMD row addition: SSE2 on x86_64 and NEON on aarch64 are part of the baseline of
+/// those targets, so they are chosen at compile time; elsewhere the scalar loop does it all.
 /// Each returns how many leading elements it processed.
 mod simd {
     #[cfg(target_arch = "x86_64")]
-    pub fn col_update(colsum: &mut [u16], add: &[u8], sub: &[u8]) -> usize {
+    pub fn add_rows(out: &mut [u32], above: &[u32], row: &[u32]) -> usize {
         use std::arch::x86_64::*;
-        let n = colsum.len() / 16 * 16;
+        let n = out.len().min(above.len()).min(row.len()) / 4 * 4;
         let mut i = 0;
-        // SAFETY: SSE2 is always available on x86_64; every load/store is of 16 bytes at
-        // offset i (or i + 8 for u16) with i + 16 <= n <= the length of all three slices.
+        // SAFETY: SSE2 is always available on x86_64; every load/store is of 4 lanes at i with
+        // i + 4 <= n <= the length of all three slices.
         unsafe {
-            let zero = _mm_setzero_si128();
             while i < n {
-                let a = _mm_loadu_si128(add.as_ptr().add(i) as *const __m128i);
-                let s = _mm_loadu_si128(sub.as_ptr().add(i) as *const __m128i);
-                let p = colsum.as_mut_ptr().add(i) as *mut __m128i;
-                let lo = _mm_loadu_si128(p);
-                let hi = _mm_loadu_si128(p.add(1));
-                let lo = _mm_sub_epi16(
-                    _mm_add_epi16(lo, _mm_unpacklo_epi8(a, zero)),
-                    _mm_unpacklo_epi8(s, zero),
-                );
-                let hi = _mm_sub_epi16(
-                    _mm_add_epi16(hi, _mm_unpackhi_epi8(a, zero)),
-                    _mm_unpackhi_epi8(s, zero),
-                );
-                _mm_storeu_si128(p, lo);
-                _mm_storeu_si128(p.add(1), hi);
-                i += 16;
+                let a = _mm_loadu_si128(above.as_ptr().add(i) as *const __m128i);
+                let r = _mm_loadu_si128(row.as_ptr().add(i) as *const __m128i);
+                _mm_storeu_si128(out.as_mut_ptr().add(i) as *mut __m128i, _mm_add_epi32(a, r));
+                i += 4;
             }
         }
         n
     }
 
     #[cfg(target_arch = "aarch64")]
-    pub fn col_update(colsum: &mut [u16], add: &[u8], sub: &[u8]) -> usize {
+    pub fn add_rows(out: &mut [u32], above: &[u32], row: &[u32]) -> usize {
         use std::arch::aarch64::*;
-        let n = colsum.len() / 8 * 8;
+        let n = out.len().min(above.len()).min(row.len()) / 4 * 4;
         let mut i = 0;
-        // SAFETY: NEON is part of the aarch64 baseline; loads/stores of 8 lanes at i with
-        // i + 8 <= n <= every slice's length.
+        // SAFETY: NEON is part of the aarch64 baseline; loads/stores of 4 lanes at i with
+        // i + 4 <= n <= every slice's length.
         unsafe {
             while i < n {
-                let a = vld1_u8(add.as_ptr().add(i));
-                let s = vld1_u8(sub.as_ptr().add(i));
-                let p = colsum.as_mut_ptr().add(i);
-                let c = vld1q_u16(p);
-                let c = vsubw_u8(vaddw_u8(c, a), s);
-                vst1q_u16(p, c);
-                i += 8;
+                let a = vld1q_u32(above.as_ptr().add(i));
+                let r = vld1q_u32(row.as_ptr().add(i));
+                vst1q_u32(out.as_mut_ptr().add(i), vaddq_u32(a, r));
+                i += 4;
             }
         }
         n
     }
 
     #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
-    pub fn col_update(_colsum: &mut [u16], _add: &[u8], _sub: &[u8]) -> usize {
+    pub fn add_rows(_out: &mut [u32], _above: &[u32], _row: &[u32]) -> usize {
         0
     }
 }
@@ -265,16 +258,17 @@ mod tests {
     }
 
     #[test]
-    fn simd_column_update_equals_scalar() {
+    fn simd_row_add_equals_scalar() {
         let mut seed = 7;
-        for n in [0usize, 1, 7, 8, 15, 16, 17, 33, 640, 1283] {
-            let add: Vec<u8> = (0..n).map(|_| lcg(&mut seed)).collect();
-            let sub: Vec<u8> = (0..n).map(|_| lcg(&mut seed)).collect();
-            let start: Vec<u16> = (0..n).map(|_| lcg(&mut seed) as u16 * 3).collect();
-            let mut a = start.clone();
-            let mut b = start.clone();
-            col_update(&mut a, &add, &sub);
-            col_update_scalar(&mut b, &add, &sub);
+        for n in [0usize, 1, 3, 4, 5, 8, 15, 16, 17, 33, 640, 1283] {
+            let above: Vec<u32> = (0..n)
+                .map(|_| (lcg(&mut seed) as u32) << 24 | lcg(&mut seed) as u32)
+                .collect();
+            let row: Vec<u32> = (0..n).map(|_| (lcg(&mut seed) as u32) << 25 | 7).collect();
+            let mut a = vec![0; n];
+            let mut b = vec![0; n];
+            add_rows(&mut a, &above, &row);
+            add_rows_scalar(&mut b, &above, &row);
             assert_eq!(a, b, "n = {n}");
         }
     }
@@ -296,8 +290,9 @@ mod tests {
                     }
                 }
                 let area = (win * win) as i64;
-                let p = img.at(x as usize, y as usize) as i64;
-                out.push((p * area + (c * area as f64).round() as i64 <= s) as u8);
+                let p = img.at(x as usize, y as usize) as f64;
+                let mean = ((s + (area - 1) / 2) / area) as f64;
+                out.push((p <= mean - c) as u8);
             }
         }
         out
@@ -313,10 +308,11 @@ mod tests {
             .num_threads(3)
             .build()
             .unwrap();
-        for win in [3, 5, 15, 23] {
-            let want = naive(&img, win, 7.0);
+        for (win, c) in [(3, 7.0), (5, 7.0), (15, 7.5), (23, -3.0), (13, 0.0)] {
+            let want = naive(&img, win, c);
             let mut t = Threshold::default();
-            let b = t.run(img.view().unwrap(), win, 7.0, None);
+            t.prepare(img.view().unwrap(), 23);
+            let b = t.run(img.view().unwrap(), win, c, None);
             let got: Vec<u8> = (0..h)
                 .flat_map(|y| b.data[(y + 1) * b.stride + 1..(y + 1) * b.stride + 1 + w].to_vec())
                 .collect();
@@ -327,7 +323,8 @@ mod tests {
                     .all(|y| b.data[y * b.stride] == 0 && b.data[y * b.stride + w + 1] == 0);
             assert!(frame_ok);
             let mut t2 = Threshold::default();
-            let b2 = t2.run(img.view().unwrap(), win, 7.0, Some(&pool));
+            t2.prepare(img.view().unwrap(), 23);
+            let b2 = t2.run(img.view().unwrap(), win, c, Some(&pool));
             let got2: Vec<u8> = (0..h)
                 .flat_map(|y| {
                     b2.data[(y + 1) * b2.stride + 1..(y + 1) * b2.stride + 1 + w].to_vec()
