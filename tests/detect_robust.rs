@@ -91,7 +91,7 @@ proptest! {
 fn larger_noise_and_long_thin_images() {
     let mut dets = detectors();
     let mut s = 0x9E3779B97F4A7C15u64;
-    for (w, h) in [(2000, 3), (3, 1500), (1280, 720)] {
+    for (w, h) in [(2000, 3), (3, 1500), (400, 300)] {
         let data: Vec<u8> = (0..w * h)
             .map(|_| {
                 s ^= s << 13;

@@ -84,6 +84,32 @@ impl SquareToQuad {
     }
 }
 
+/// Bilinear sample with replicated borders, like `ImageView::sample_bilinear`, but without the
+/// `floor` call (coordinates are clamped to be non-negative first, so truncation is floor);
+/// this is the inner loop of decoding and refinement.
+#[inline]
+pub fn sample(img: &ImageView<'_>, x: f32, y: f32) -> f32 {
+    let (w, h) = (img.width(), img.height());
+    let x = if x.is_nan() {
+        0.0
+    } else {
+        x.clamp(0.0, (w - 1) as f32)
+    };
+    let y = if y.is_nan() {
+        0.0
+    } else {
+        y.clamp(0.0, (h - 1) as f32)
+    };
+    let (x0, y0) = (x as usize, y as usize);
+    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    let x1 = (x0 + 1).min(w - 1);
+    let r0 = img.row(y0);
+    let r1 = img.row((y0 + 1).min(h - 1));
+    let top = r0[x0] as f32 + (r0[x1] as f32 - r0[x0] as f32) * fx;
+    let bot = r1[x0] as f32 + (r1[x1] as f32 - r1[x0] as f32) * fx;
+    top + (bot - top) * fy
+}
+
 /// Move each corner half a pixel outwards (away from the centroid along the diagonal): contour
 /// points are the centres of the border pixels, the marker's edge is half a pixel further out.
 pub fn expand_half_pixel(c: &[[f32; 2]; 4]) -> [[f32; 2]; 4] {
@@ -161,7 +187,7 @@ fn read_bits(
                 for j in 0..s {
                     let u = (c as f32 + p.margin + (j as f32 + 0.5) * span) * inv_m;
                     let q = h.map(u, v);
-                    acc += img.sample_bilinear(q[0], q[1]);
+                    acc += sample(&img, q[0], q[1]);
                 }
             }
             cells[r * m + c] = acc * norm;
@@ -257,5 +283,25 @@ mod tests {
         let t = otsu(&v, 5.0).unwrap();
         assert!(t > 12.0 && t < 190.0);
         assert!(otsu(&[100.0, 101.0, 99.0], 5.0).is_none());
+    }
+
+    #[test]
+    fn fast_sample_equals_image_bilinear() {
+        let img = crate::image::GrayImage::from_vec(3, 2, vec![0, 100, 50, 200, 30, 255]).unwrap();
+        let v = img.view().unwrap();
+        for (x, y) in [
+            (0.0, 0.0),
+            (0.3, 0.7),
+            (1.5, 0.5),
+            (2.0, 1.0),
+            (-3.0, 9.0),
+            (f32::NAN, 0.2),
+            (1.99, 0.01),
+        ] {
+            assert!(
+                (sample(&v, x, y) - v.sample_bilinear(x, y)).abs() < 1e-3,
+                "{x} {y}"
+            );
+        }
     }
 }

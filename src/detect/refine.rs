@@ -92,7 +92,7 @@ fn fit_side(
         let np = 2 * steps + 1;
         for (j, v) in prof[..np].iter_mut().enumerate() {
             let s = (j as f32 - steps as f32) * ds;
-            let mut val = img.sample_bilinear(base[0] + nrm[0] * s, base[1] + nrm[1] * s);
+            let mut val = super::decode::sample(&img, base[0] + nrm[0] * s, base[1] + nrm[1] * s);
             if !dark_inside {
                 val = 255.0 - val;
             }

@@ -39,8 +39,12 @@ impl Threshold {
         let (pw, ph) = (w + 2 * pad, h + 2 * pad);
         let iw = pw + 1;
         self.pad = pad;
-        self.ii.clear();
-        self.ii.resize(iw * (ph + 1), 0);
+        // Every entry but the zero first row and column is rewritten below, so a buffer of the
+        // right size is reused as it is (no clearing per frame).
+        if self.ii.len() != iw * (ph + 1) {
+            self.ii.clear();
+            self.ii.resize(iw * (ph + 1), 0);
+        }
         self.row.clear();
         self.row.resize(iw, 0);
         for py in 0..ph {
@@ -170,17 +174,11 @@ impl BoxParams<'_> {
 /// `out[x] = 1` when `row[x]·area + k ≤ box sum` (dark against the rounded box mean).
 #[inline]
 fn compare_row(row: &[u8], s: [&[u32]; 4], area: f32, k: f32, out: &mut [u8]) {
-    let n = out
-        .len()
-        .min(row.len())
-        .min(s.iter().map(|v| v.len()).min().unwrap_or(0));
     let [a, b, c, d] = s;
-    for i in 0..n {
-        let sum = a[i]
-            .wrapping_sub(b[i])
-            .wrapping_sub(c[i])
-            .wrapping_add(d[i]) as i32 as f32;
-        out[i] = (row[i] as f32 * area + k <= sum) as u8;
+    let sums = a.iter().zip(b).zip(c.iter().zip(d));
+    for ((o, &p), ((&a, &b), (&c, &d))) in out.iter_mut().zip(row).zip(sums) {
+        let sum = a.wrapping_sub(b).wrapping_sub(c).wrapping_add(d) as i32 as f32;
+        *o = (p as f32 * area + k <= sum) as u8;
     }
 }
 
