@@ -55,36 +55,36 @@ fn detector(r: &Ref, refine: CornerRefinement) -> Detector {
     Detector::new(vec![r.dict.clone()], p).unwrap()
 }
 
-/// Scenes: (canvas size, quad of the marker's outer corners TL, TR, BR, BL, supersampling).
+/// Scenes: (canvas size, quad of the marker's outer corners TL, TR, BR, BL).
 fn scenes(size: usize) -> Vec<(usize, [[f64; 2]; 4])> {
     let s = size as f64;
-    let mut v = vec![];
-    // Pasted unscaled at a non-trivial offset: corners on pixel edges.
-    v.push((
-        size + 80,
-        [
-            [37.5, 41.5],
-            [37.5 + s, 41.5],
-            [37.5 + s, 41.5 + s],
-            [37.5, 41.5 + s],
-        ],
-    ));
-    // Scaled to 60 px, rotated a quarter turn (the marker's top-left lands top-right).
-    v.push((
-        200,
-        [[130.2, 40.7], [130.2, 100.7], [70.2, 100.7], [70.2, 40.7]],
-    ));
-    // Perspective, rotated by about 20 degrees, upside down-ish.
-    v.push((
-        320,
-        [[250.3, 230.1], [90.6, 260.4], [60.2, 90.9], [230.8, 70.3]],
-    ));
-    // Small: about 24 px wide with mild perspective.
-    v.push((
-        120,
-        [[40.3, 50.2], [65.1, 48.6], [66.4, 73.9], [41.2, 74.4]],
-    ));
-    v
+    vec![
+        // Pasted unscaled at a non-trivial offset: corners on pixel edges.
+        (
+            size + 80,
+            [
+                [37.5, 41.5],
+                [37.5 + s, 41.5],
+                [37.5 + s, 41.5 + s],
+                [37.5, 41.5 + s],
+            ],
+        ),
+        // Scaled to 60 px, rotated a quarter turn (the marker's top-left lands top-right).
+        (
+            200,
+            [[130.2, 40.7], [130.2, 100.7], [70.2, 100.7], [70.2, 40.7]],
+        ),
+        // Perspective, rotated by about 20 degrees, upside down-ish.
+        (
+            320,
+            [[250.3, 230.1], [90.6, 260.4], [60.2, 90.9], [230.8, 70.3]],
+        ),
+        // Small: about 24 px wide with mild perspective.
+        (
+            120,
+            [[40.3, 50.2], [65.1, 48.6], [66.4, 73.9], [41.2, 74.4]],
+        ),
+    ]
 }
 
 #[test]

@@ -108,7 +108,7 @@ impl DetectorParams {
             self.adaptive_thresh_win_size_max,
             self.adaptive_thresh_win_size_step,
         );
-        if lo < 3 || lo > 255 || hi > 255 || hi < lo {
+        if !(3..=255).contains(&lo) || hi > 255 || hi < lo {
             bail!("adaptive_thresh_win_size_min/max must satisfy 3 <= min <= max <= 255 (got {lo}, {hi})");
         }
         if st == 0 {
