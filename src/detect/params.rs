@@ -60,10 +60,14 @@ pub struct DetectorParams {
     /// Minimum standard deviation of the cell intensities; flatter candidates are rejected
     /// (OpenCV: 5).
     pub min_otsu_std_dev: f64,
-    /// Fraction of the dictionary's correctable bits that is corrected. OpenCV's 0.6 is known to
-    /// produce wrong ids. Default 0.34, measured: see `scripts/bench_detect_vs_opencv.py` output
-    /// in the module docs of `detect` — zero detections on the 35 background photos and no wrong
-    /// id on cluttered scenes, with the same recall as 0.6 on the real photos.
+    /// Fraction of the dictionary's correctable bits that is corrected (`⌊rate · max_correction_bits⌋`).
+    /// OpenCV's 0.6 is known to produce wrong ids with its lax border test (0.35). Measured here
+    /// (`scripts/bench_detect_vs_opencv.py`, `examples/detect_bench.rs`) with the strict border
+    /// test above: 18 marker-free backgrounds × 10 dictionaries give 0 detections for every rate
+    /// from 0 to 1 (1 with OpenCV's border rate 0.35 and 0.6); 144 markers in cluttered scenes
+    /// give 0 wrong ids at 0.34, 0.6 and 1.0; on the real photos 0.5 finds the 2 AprilTags that
+    /// need 2 corrected bits, which 0.34 misses. 0.5 is the default: it corrects those, and a
+    /// wrong id then needs about three quarters of the minimum distance in bit errors.
     pub error_correction_rate: f64,
     /// Corner refinement method (on by default).
     pub corner_refinement: CornerRefinement,
@@ -92,7 +96,7 @@ impl Default for DetectorParams {
             perspective_remove_ignored_margin_per_cell: 0.2,
             max_erroneous_bits_in_border_rate: 0.04,
             min_otsu_std_dev: 5.0,
-            error_correction_rate: 0.34,
+            error_correction_rate: 0.5,
             corner_refinement: CornerRefinement::Lines,
             detect_inverted_marker: false,
             threads: 1,
