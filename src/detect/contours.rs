@@ -14,7 +14,15 @@ use std::ops::Range;
 #[derive(Default)]
 pub struct Contours {
     pub points: Vec<[i32; 2]>,
-    pub contours: Vec<Range<usize>>,
+    pub contours: Vec<Contour>,
+}
+
+/// One border: its points in [`Contours::points`], and whether it is a hole border (the boundary
+/// of a light region inside a dark one) or an outer border (of a dark region).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Contour {
+    pub range: Range<usize>,
+    pub hole: bool,
 }
 
 /// 8-neighbourhood, counter-clockwise on screen starting east (OpenCV's `CodeDeltas`).
@@ -38,15 +46,29 @@ impl Contours {
             while x <= w {
                 let i = row0 + x;
                 let p = data[i];
-                if p == 0 {
-                    // Skip light runs eight pixels at a time.
-                    if x + 8 <= w + 1 {
-                        let word = u64::from_ne_bytes(data[i..i + 8].try_into().unwrap_or([1; 8]));
-                        if word == 0 {
+                // Skip eight pixels at a time where no border can start: all light, or all
+                // dark with dark neighbours (values are 0..=3, so `v | v >> 1` has bit 0 set
+                // exactly for the non-zero bytes).
+                if x + 9 <= w + 1 {
+                    if let (Some(l), Some(c), Some(r)) = (
+                        data.get(i - 1..i + 7),
+                        data.get(i..i + 8),
+                        data.get(i + 1..i + 9),
+                    ) {
+                        let word = |b: &[u8]| {
+                            let v = u64::from_le_bytes([
+                                b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7],
+                            ]);
+                            (v | v >> 1) & 0x0101_0101_0101_0101
+                        };
+                        let nc = word(c);
+                        if nc == 0 || (nc & word(l) & word(r)) == 0x0101_0101_0101_0101 {
                             x += 8;
                             continue;
                         }
                     }
+                }
+                if p == 0 {
                     x += 1;
                     continue;
                 }
@@ -62,7 +84,10 @@ impl Contours {
                     let ok = follow(data, i, is_hole, &offs, stride, max_len, &mut self.points);
                     let n = self.points.len() - first;
                     if ok && n >= min_len && n <= max_len {
-                        self.contours.push(first..self.points.len());
+                        self.contours.push(Contour {
+                            range: first..self.points.len(),
+                            hole: is_hole,
+                        });
                     } else {
                         self.points.truncate(first);
                     }
@@ -85,8 +110,9 @@ fn follow(
     out: &mut Vec<[i32; 2]>,
 ) -> bool {
     let first = out.len();
-    let at = |i: usize| [(i % stride) as i32 - 1, (i / stride) as i32 - 1];
     let step = |i: usize, s: usize| (i as isize + offs[s]) as usize;
+    // Image coordinates of i0 (padded index minus the frame); updated incrementally below.
+    let (mut x, mut y) = ((i0 % stride) as i32 - 1, (i0 / stride) as i32 - 1);
     // Look clockwise from the light neighbour for the first dark one.
     let s_end = if is_hole { 0 } else { 4 };
     let mut s = s_end;
@@ -101,7 +127,7 @@ fn follow(
     if data[i1] == 0 {
         // Isolated pixel.
         data[i0] = 3;
-        out.push(at(i0));
+        out.push([x, y]);
         return true;
     }
     let mut i3 = i0;
@@ -124,12 +150,14 @@ fn follow(
         }
         len += 1;
         if len <= max_len {
-            out.push(at(i3));
+            out.push([x, y]);
         }
         if i4 == i0 && i3 == i1 {
             break;
         }
         i3 = i4;
+        x += DX[s] as i32;
+        y += DY[s] as i32;
         s = (s + 4) & 7;
     }
     len <= max_len || {
@@ -173,13 +201,14 @@ mod tests {
             1,
         );
         assert_eq!(c.contours.len(), 2);
-        let outer = &c.points[c.contours[0].clone()];
+        let outer = &c.points[c.contours[0].range.clone()];
         // Outer border of a 4x4 ring: its 12 border pixels, starting top-left.
         assert_eq!(outer.len(), 12);
+        assert!(!c.contours[0].hole && c.contours[1].hole);
         assert_eq!(outer[0], [1, 1]);
         // Traced counter-clockwise on screen? OpenCV's outer borders go down first (y grows).
         assert_eq!(outer[1], [1, 2]);
-        let hole = &c.points[c.contours[1].clone()];
+        let hole = &c.points[c.contours[1].range.clone()];
         assert_eq!(hole.len(), 8);
     }
 

@@ -155,6 +155,10 @@ impl Detector {
 
         // 1–3. Threshold, follow borders, keep convex quads (once per window size).
         if w >= 3 && h >= 3 && max_len >= min_len {
+            let t0 = Instant::now();
+            self.threshold
+                .prepare(img, p.window_sizes().max().unwrap_or(3));
+            t.threshold += t0.elapsed();
             for win in p.window_sizes() {
                 let t0 = Instant::now();
                 let bin =
@@ -169,6 +173,9 @@ impl Detector {
                 t.contours += t2 - t1;
                 t.quads += t2.elapsed();
             }
+        }
+        if p.adaptive_thresh_win_size_min < p.adaptive_thresh_win_size_max {
+            drop_repeats(&mut self.candidates);
         }
         t.candidates = self.candidates.len();
 
@@ -246,7 +253,7 @@ impl Detector {
 
 /// Two decoded candidates closer than `rate` × the smaller perimeter (mean corner distance, best
 /// cyclic alignment) are one marker seen twice: the outer and inner edge of its border, or two
-/// threshold windows. Keep the clearly larger one; between near-equal ones, the lower Hamming
+/// threshold windows. Keep the one whose contour kind fits its polarity, then the clearly larger one; between near-equal ones, the lower Hamming
 /// distance, then the larger.
 fn resolve_overlaps(found: &mut [Found], rate: f64) {
     for i in 0..found.len() {
@@ -261,7 +268,14 @@ fn resolve_overlaps(found: &mut [Found], rate: f64) {
             }
             let (pa, pb) = (a.perimeter, b.perimeter);
             let (ha, hb) = (found[i].dec.hamming, found[j].dec.hamming);
-            let keep_a = if pa > 1.1 * pb {
+            // A dark-bordered marker's edge is an outer border, a light-bordered one's a hole.
+            let (ra, rb) = (
+                a.hole == found[i].dec.inverted,
+                b.hole == found[j].dec.inverted,
+            );
+            let keep_a = if ra != rb {
+                ra
+            } else if pa > 1.1 * pb {
                 true
             } else if pb > 1.1 * pa {
                 false
@@ -277,6 +291,22 @@ fn resolve_overlaps(found: &mut [Found], rate: f64) {
             }
         }
     }
+}
+
+/// Several threshold windows find the same quad again and again: keep the first of candidates
+/// whose corners lie (on average) within 0.3 px of another's (decoding it twice would give the same).
+fn drop_repeats(c: &mut Vec<Candidate>) {
+    let mut kept = 0;
+    for i in 0..c.len() {
+        let dup = c[..kept].iter().any(|k| {
+            k.hole == c[i].hole && mean_corner_dist2(&k.corners, &c[i].corners) < 0.3 * 0.3
+        });
+        if !dup {
+            c[kept] = c[i];
+            kept += 1;
+        }
+    }
+    c.truncate(kept);
 }
 
 fn mean_corner_dist2(a: &[[f32; 2]; 4], b: &[[f32; 2]; 4]) -> f32 {

@@ -20,11 +20,11 @@ pub enum CornerRefinement {
 /// candidate's perimeter exactly as in OpenCV.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DetectorParams {
-    /// Smallest adaptive-threshold window (odd, ≥ 3). OpenCV thresholds the image once per window
-    /// size from min to max in `step` increments (3, 13, 23 by default), which is most of its run
-    /// time. Measured here, one window of 15 px (min = max = 15) keeps recall on every real photo
-    /// and small tag we have (see the crate's detect tests and `scripts/bench_detect_vs_opencv.py`),
-    /// so the default is a single pass; set min < max for OpenCV's multi-pass behaviour.
+    /// Smallest adaptive-threshold window (odd, ≥ 3). The image is thresholded once per window
+    /// size from min to max in `step` increments, OpenCV's 3, 13, 23 by default. Measured on the
+    /// AprilTag photos (25 + 12 + 10 tags) a single window loses tags that another finds (15 px:
+    /// 13 / 11 / 9 tags, 21 px: 19 / 10 / 7, OpenCV: 15 / 12 / 9, these three windows: 22 / 13 /
+    /// 11), so the three passes stay; each pass is cheap (box sums, see `threshold`).
     pub adaptive_thresh_win_size_min: usize,
     /// Largest adaptive-threshold window (odd, ≤ 255; box sums are kept in 16 bits).
     pub adaptive_thresh_win_size_max: usize,
@@ -60,10 +60,14 @@ pub struct DetectorParams {
     /// Minimum standard deviation of the cell intensities; flatter candidates are rejected
     /// (OpenCV: 5).
     pub min_otsu_std_dev: f64,
-    /// Fraction of the dictionary's correctable bits that is corrected. OpenCV's 0.6 is known to
-    /// produce wrong ids. Default 0.34, measured: see `scripts/bench_detect_vs_opencv.py` output
-    /// in the module docs of `detect` — zero detections on the 35 background photos and no wrong
-    /// id on cluttered scenes, with the same recall as 0.6 on the real photos.
+    /// Fraction of the dictionary's correctable bits that is corrected (`⌊rate · max_correction_bits⌋`).
+    /// OpenCV's 0.6 is known to produce wrong ids with its lax border test (0.35). Measured here
+    /// (`scripts/bench_detect_vs_opencv.py`, `examples/detect_bench.rs`) with the strict border
+    /// test above: 18 marker-free backgrounds × 10 dictionaries give 0 detections for every rate
+    /// from 0 to 1 (1 with OpenCV's border rate 0.35 and 0.6); 144 markers in cluttered scenes
+    /// give 0 wrong ids at 0.34, 0.6 and 1.0; on the real photos 0.5 finds the 2 AprilTags that
+    /// need 2 corrected bits, which 0.34 misses. 0.5 is the default: it corrects those, and a
+    /// wrong id then needs about three quarters of the minimum distance in bit errors.
     pub error_correction_rate: f64,
     /// Corner refinement method (on by default).
     pub corner_refinement: CornerRefinement,
@@ -77,8 +81,8 @@ pub struct DetectorParams {
 impl Default for DetectorParams {
     fn default() -> Self {
         Self {
-            adaptive_thresh_win_size_min: 15,
-            adaptive_thresh_win_size_max: 15,
+            adaptive_thresh_win_size_min: 3,
+            adaptive_thresh_win_size_max: 23,
             adaptive_thresh_win_size_step: 10,
             adaptive_thresh_constant: 7.0,
             min_marker_perimeter_rate: 0.03,
@@ -92,7 +96,7 @@ impl Default for DetectorParams {
             perspective_remove_ignored_margin_per_cell: 0.2,
             max_erroneous_bits_in_border_rate: 0.04,
             min_otsu_std_dev: 5.0,
-            error_correction_rate: 0.34,
+            error_correction_rate: 0.5,
             corner_refinement: CornerRefinement::Lines,
             detect_inverted_marker: false,
             threads: 1,
@@ -108,7 +112,7 @@ impl DetectorParams {
             self.adaptive_thresh_win_size_max,
             self.adaptive_thresh_win_size_step,
         );
-        if lo < 3 || lo > 255 || hi > 255 || hi < lo {
+        if !(3..=255).contains(&lo) || hi > 255 || hi < lo {
             bail!("adaptive_thresh_win_size_min/max must satisfy 3 <= min <= max <= 255 (got {lo}, {hi})");
         }
         if st == 0 {

@@ -92,7 +92,7 @@ fn fit_side(
         let np = 2 * steps + 1;
         for (j, v) in prof[..np].iter_mut().enumerate() {
             let s = (j as f32 - steps as f32) * ds;
-            let mut val = img.sample_bilinear(base[0] + nrm[0] * s, base[1] + nrm[1] * s);
+            let mut val = super::decode::sample(&img, base[0] + nrm[0] * s, base[1] + nrm[1] * s);
             if !dark_inside {
                 val = 255.0 - val;
             }
@@ -115,7 +115,7 @@ fn fit_side(
             if p0 < level && p1 >= level {
                 let f = (level - p0) / (p1 - p0);
                 let s = (j as f32 + f - steps as f32) * ds;
-                if best.is_none_or(|b| s.abs() < b.abs()) {
+                if best.map_or(true, |b: f32| s.abs() < b.abs()) {
                     best = Some(s);
                 }
             }
