@@ -23,6 +23,10 @@ pub struct DetectorArgs {
     /// on cluttered scenes; OpenCV's 0.6 gives false ids.
     #[arg(long, value_name = "RATE")]
     pub error_correction_rate: Option<f64>,
+    /// Adaptive-threshold window sizes MIN,MAX,STEP in pixels (OpenCV's
+    /// adaptiveThreshWinSizeMin/Max/Step); fewer windows are faster, more find more markers.
+    #[arg(long, value_name = "MIN,MAX,STEP", value_parser = parse_windows)]
+    pub thresh_windows: Option<(usize, usize, usize)>,
     /// Skip subpixel corner refinement (faster, less accurate).
     #[arg(long)]
     pub no_refine: bool,
@@ -42,6 +46,11 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
     };
     if let Some(r) = a.error_correction_rate {
         p.error_correction_rate = r;
+    }
+    if let Some((lo, hi, step)) = a.thresh_windows {
+        p.adaptive_thresh_win_size_min = lo;
+        p.adaptive_thresh_win_size_max = hi;
+        p.adaptive_thresh_win_size_step = step;
     }
     if a.no_refine {
         p.corner_refinement = markerloc::detect::CornerRefinement::None;
@@ -88,4 +97,16 @@ pub fn annotate(img: &ImageView, markers: &[Marker], dicts: &[Dictionary]) -> Ca
 
 fn dict_short(name: &str) -> String {
     name.strip_prefix("DICT_").unwrap_or(name).to_string()
+}
+
+fn parse_windows(s: &str) -> Result<(usize, usize, usize), String> {
+    let v: Vec<usize> = s
+        .split(',')
+        .map(|x| x.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("expected MIN,MAX,STEP (three integers), got '{s}'"))?;
+    match v[..] {
+        [lo, hi, step] => Ok((lo, hi, step)),
+        _ => Err(format!("expected MIN,MAX,STEP (three integers), got '{s}'")),
+    }
 }
