@@ -19,6 +19,9 @@ Examples:
   markerloc synth --no-markers --count 50 --clutter 1 -o /tmp/fp     false-positive set
   markerloc synth --background ../shared/data/backgrounds/robo_industrial -o /tmp/real
   markerloc synth --dist -0.28,0.09,0,0,0 -o /tmp/fisheyeish          radial distortion
+  markerloc synth --length-m 0.1 --camera cam.yml -o /tmp/l10     all markers 0.1 m, that camera
+  markerloc synth --count 1 --length-m 0.1 --place 7,3.1,0,0,0,0,0.5 -o /tmp/one
+                                                                  one frontal marker at 0.5 m
 
 Writes DIR/scene_NNNN.png, DIR/scene_NNNN.json (ground truth) and DIR/truth.jsonl (one truth per
 line with \"image\" relative to DIR). Corners are OpenCV's: order TL, TR, BR, BL of the marker's
@@ -68,6 +71,19 @@ pub struct Args {
     /// Distortion k1,k2,p1,p2,k3 (OpenCV order).
     #[arg(long, value_parser = parse_dist, allow_hyphen_values = true)]
     pub dist: Option<[f64; 5]>,
+    /// Camera calibration file (OpenCV YAML or ROS camera_info): its intrinsics and 5-coefficient
+    /// distortion, scaled to --size, replace the default camera (not with --fx/--dist).
+    #[arg(long, value_name = "CAM.yml", conflicts_with_all = ["fx", "dist"])]
+    pub camera: Option<PathBuf>,
+    /// Every marker printed exactly this long (metres), so `markerloc pose --length` can be run
+    /// on the set; the distance then follows from the drawn pixel size. Default: the length
+    /// follows from the drawn distance and size, and differs per marker.
+    #[arg(long, value_name = "L")]
+    pub length_m: Option<f64>,
+    /// Place one marker exactly instead of at random: ID,rx,ry,rz,tx,ty,tz (rvec/tvec marker →
+    /// camera, metres, solvePnP convention; needs --length-m). Repeatable; replaces --markers.
+    #[arg(long, value_name = "ID,RVEC,TVEC", value_parser = parse_place, allow_hyphen_values = true)]
+    pub place: Vec<(u32, [f64; 3], [f64; 3])>,
     /// Black border width in cells.
     #[arg(long, default_value_t = 1)]
     pub border_bits: u32,
@@ -149,6 +165,39 @@ fn parse_dist(s: &str) -> Result<[f64; 5], String> {
     Ok(out)
 }
 
+fn parse_place(s: &str) -> Result<(u32, [f64; 3], [f64; 3]), String> {
+    let v: Vec<&str> = s.split(',').map(str::trim).collect();
+    if v.len() != 7 {
+        return Err(format!("'{s}': expected ID,rx,ry,rz,tx,ty,tz (7 numbers)"));
+    }
+    let id = v[0].parse::<u32>().map_err(|e| format!("'{s}': id: {e}"))?;
+    let mut f = [0.0; 6];
+    for (o, x) in f.iter_mut().zip(&v[1..]) {
+        *o = x
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| format!("'{s}': '{x}' is not a finite number"))?;
+    }
+    if f[5] <= 0.0 {
+        return Err(format!(
+            "'{s}': tz must be positive (in front of the camera)"
+        ));
+    }
+    Ok((id, [f[0], f[1], f[2]], [f[3], f[4], f[5]]))
+}
+
+/// Make every placed marker exactly `length` long by scaling it about the camera centre: the
+/// image is unchanged (a central projection cannot see a uniform scale about its centre), only
+/// the distance moves, by the factor the placement's pixel-size tuning (≤ 10 %) introduced.
+fn fix_length(markers: &mut [markerloc::synth::MarkerPlacement], length: f64) {
+    for m in markers {
+        let s = length / m.length_m;
+        m.length_m = length;
+        m.tvec = m.tvec.map(|v| v * s);
+    }
+}
+
 fn draw(rng: &mut Rng, (a, b): (f64, f64)) -> f64 {
     if b > a {
         rng.range(a, b)
@@ -176,6 +225,27 @@ fn background_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
         anyhow::bail!("{}: no .png/.jpg/.pgm background images", dir.display());
     }
     Ok(files)
+}
+
+/// A calibration file as the renderer's camera, at the rendered size.
+fn camera_from_file(path: &Path, w: usize, h: usize) -> anyhow::Result<SynthCamera> {
+    let calib = markerloc::geometry::load_camera(path)?;
+    let c = calib
+        .for_image(w as u32, h as u32)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    if c.dist[5..].iter().any(|&v| v != 0.0) {
+        anyhow::bail!(
+            "{}: the renderer supports the 5-coefficient distortion model only (k4..k6 are set)",
+            path.display()
+        );
+    }
+    Ok(SynthCamera {
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+        dist: [c.dist[0], c.dist[1], c.dist[2], c.dist[3], c.dist[4]],
+    })
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -209,11 +279,25 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         std::fs::File::create(&index_path)
             .map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", index_path.display()))?,
     );
-    let f = args.fx.unwrap_or(0.85 * w as f64);
-    let mut camera = SynthCamera::centred(w, h, f);
-    if let Some(d) = args.dist {
-        camera.dist = d;
+    if let Some(l) = args.length_m {
+        if !(l.is_finite() && l > 0.0) {
+            anyhow::bail!("--length-m {l}: must be a positive number of metres");
+        }
     }
+    if !args.place.is_empty() && args.length_m.is_none() {
+        anyhow::bail!("--place needs --length-m (the printed side of the placed markers)");
+    }
+    let camera = match &args.camera {
+        Some(path) => camera_from_file(path, w, h)?,
+        None => {
+            let f = args.fx.unwrap_or(0.85 * w as f64);
+            let mut camera = SynthCamera::centred(w, h, f);
+            if let Some(d) = args.dist {
+                camera.dist = d;
+            }
+            camera
+        }
+    };
     let mut total = 0usize;
     for k in 0..args.count {
         let seed = Rng::derive(args.seed, k as u64);
@@ -226,6 +310,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         opts.min_dist_m = args.min_dist;
         opts.max_dist_m = args.max_dist;
         opts.max_tilt_deg = args.max_tilt_deg;
+        opts.length_range_m = args.length_m.map(|l| (l, l));
+        if !args.place.is_empty() {
+            opts.markers = 0;
+        }
         opts.border_bits = args.border_bits;
         opts.quiet_cells = args.quiet_cells;
         opts.clutter = draw(&mut rng, args.clutter).min(1.0);
@@ -245,7 +333,21 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             let fitted = texture::fit_cover(&img, w, h, rng.range(1.0, 1.6), rng.f64(), rng.f64())?;
             opts.background = Some(Background::Image(fitted));
         }
-        let spec = random_scene(seed, &opts);
+        let mut spec = random_scene(seed, &opts);
+        if let Some(l) = args.length_m {
+            fix_length(&mut spec.markers, l);
+            for &(id, rvec, tvec) in &args.place {
+                let mut m = markerloc::synth::MarkerPlacement::from_rotation(
+                    id,
+                    l,
+                    &markerloc::synth::rodrigues(rvec),
+                    tvec,
+                );
+                m.border_bits = args.border_bits;
+                m.quiet_cells = args.quiet_cells;
+                spec.markers.push(m);
+            }
+        }
         let (img, mut truth) = render(&spec)?;
         let name = format!("scene_{k:04}.png");
         save_gray(&img, &args.out.join(&name))?;
@@ -255,7 +357,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", json_path.display()))?;
         writeln!(index, "{}", serde_json::to_string(&truth)?)?;
         total += truth.markers.len();
-        if !args.no_markers && truth.markers.len() < args.markers {
+        if !args.no_markers && args.place.is_empty() && truth.markers.len() < args.markers {
             eprintln!(
                 "markerloc synth: {name}: placed {} of {} markers (no room left)",
                 truth.markers.len(),

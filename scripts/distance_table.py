@@ -1,0 +1,125 @@
+#!/usr/bin/env python3
+"""Estimated vs true distance at 0.27–0.70 m, the navigation seed's table, from renders.
+
+  scripts/distance_table.py [--out DIR] [--markerloc target/release/markerloc] [--markdown]
+
+Setup as in the seed: the Creative Live! Cam Sync HD at 640x480 with its calibration
+(data/cameras/creative_live_cam_sync_hd_640x480.yml: fx 613.57, fy 612.72, cx 323.63,
+cy 236.86, k1 0.220, k2 −1.59, p1 −1.16e-3, p2 −1.87e-3, k3 3.75 — the scenes are rendered
+through that distortion and both estimators are given it), one DICT_4X4_50 marker (id 7) of
+side 0.100 m, frontal-ish (tilted 10° about an axis at 30° in the image plane), its centre
+slightly off the optical axis, at a true distance |t| of 0.27, 0.30, …, 0.70 m. Mild blur
+(σ 0.6 px) and noise (σ 2 grey levels), procedural clutter behind. One image per distance
+(`markerloc synth --place`, exact truth).
+
+Columns: true distance |t|, markerloc's `distance` from `markerloc pose`, its error in mm,
+OpenCV 5.1's |tvec| from ArucoDetector (CORNER_REFINE_SUBPIX) + solvePnP(SOLVEPNP_IPPE_SQUARE),
+its error in mm.
+"""
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CAMERA = os.path.join(ROOT, "data", "cameras", "creative_live_cam_sync_hd_640x480.yml")
+DISTANCES = (0.27, 0.30, 0.35, 0.40, 0.45, 0.50, 0.55, 0.60, 0.65, 0.70)
+LENGTH = 0.1
+MARKER_ID = 7
+DICT = "DICT_4X4_50"
+
+
+def run(cmd):
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        sys.exit(f"{' '.join(cmd[:3])} … failed ({r.returncode}):\n{r.stderr}")
+    return r.stdout
+
+
+def frontal_ish_pose(distance):
+    """rvec, tvec of a marker facing the camera (marker y = image up), tilted 10°, centre
+    towards (0.02, −0.015, 1) at exactly `distance`."""
+    facing, _ = cv2.Rodrigues(np.array([math.pi, 0.0, 0.0]))
+    axis = np.array([math.cos(math.radians(30)), math.sin(math.radians(30)), 0.0])
+    tilt, _ = cv2.Rodrigues(axis * math.radians(10))
+    rvec, _ = cv2.Rodrigues(tilt @ facing)
+    d = np.array([0.02, -0.015, 1.0])
+    tvec = d / np.linalg.norm(d) * distance
+    return rvec.ravel(), tvec
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="/tmp/markerloc_distance_table")
+    ap.add_argument("--markerloc", default=os.path.join(ROOT, "target", "release", "markerloc"))
+    ap.add_argument("--seed", type=int, default=5)
+    a = ap.parse_args()
+    if not os.path.exists(a.markerloc):
+        sys.exit(f"{a.markerloc}: not found; run `cargo build --release` first")
+    fs = cv2.FileStorage(CAMERA, cv2.FILE_STORAGE_READ)
+    k = fs.getNode("camera_matrix").mat()
+    dist = fs.getNode("distortion_coefficients").mat()
+    fs.release()
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, DICT)), params)
+    h = LENGTH / 2
+    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], dtype=np.float64)
+    rows = []
+    example = None
+    for i, d in enumerate(DISTANCES):
+        rvec, tvec = frontal_ish_pose(d)
+        out = os.path.join(a.out, f"d{int(round(d * 100)):03d}cm")
+        place = ",".join([str(MARKER_ID)] + [repr(float(v)) for v in list(rvec) + list(tvec)])
+        synth = [a.markerloc, "synth", "--dict", DICT, "--count", "1", "--seed", str(a.seed + i),
+                 "--camera", CAMERA, "--length-m", str(LENGTH), f"--place={place}",
+                 "--blur", "0.6", "--noise", "2", "-o", out]
+        run(synth)
+        with open(os.path.join(out, "truth.jsonl")) as fh:
+            truth = json.loads(fh.readline())
+        tm = truth["markers"][0]
+        true_d = float(np.linalg.norm(tm["tvec"]))
+        img = os.path.join(out, truth["image"])
+        pose = [a.markerloc, "pose", "--camera", CAMERA, "--dict", DICT, "--length", str(LENGTH), img]
+        res = json.loads(run(pose).strip().splitlines()[-1])
+        ours = next((m["distance"] for m in res["markers"] if m["id"] == MARKER_ID and "distance" in m), None)
+        g = cv2.imread(img, cv2.IMREAD_GRAYSCALE)
+        corners, ids, _ = detector.detectMarkers(g)
+        theirs = None
+        if ids is not None:
+            for c, mid in zip(corners, ids.ravel()):
+                if mid == MARKER_ID:
+                    ok, _, t = cv2.solvePnP(obj, c.reshape(4, 2).astype(np.float64), k, dist,
+                                           flags=cv2.SOLVEPNP_IPPE_SQUARE)
+                    if ok:
+                        theirs = float(np.linalg.norm(t))
+        rows.append((true_d, tm["side_px"], ours, theirs))
+        if example is None:
+            example = (synth, pose)
+
+    def cell(v, p):
+        return "not detected" if v is None else f"{v:.{p}f}"
+
+    def err(v, t):
+        return "-" if v is None else f"{(v - t) * 1000:+.1f}"
+    print(f"marker side {LENGTH:.3f} m, {DICT} id {MARKER_ID}, 640x480, "
+          f"camera {os.path.relpath(CAMERA, ROOT)} (with its distortion)\n")
+    print("| true distance (m) | side (px) | markerloc (m) | error (mm) | OpenCV IPPE_SQUARE (m) | error (mm) |")
+    print("|---:|---:|---:|---:|---:|---:|")
+    for true_d, side, ours, theirs in rows:
+        print(f"| {true_d:.3f} | {side:.0f} | {cell(ours, 4)} | {err(ours, true_d)} | {cell(theirs, 4)} | {err(theirs, true_d)} |")
+    ok = [(o - t) * 1000 for t, _, o, _ in rows if o is not None]
+    cv = [(o - t) * 1000 for t, _, _, o in rows if o is not None]
+    if ok and cv:
+        print(f"\nmean |error|: markerloc {sum(map(abs, ok)) / len(ok):.1f} mm, OpenCV {sum(map(abs, cv)) / len(cv):.1f} mm")
+    rel = lambda x: os.path.relpath(x, ROOT) if x.startswith(ROOT) else x  # noqa: E731
+    print("\nexample commands (first row):\n  " + " ".join(map(rel, example[0])) + "\n  " + " ".join(map(rel, example[1])))
+
+
+if __name__ == "__main__":
+    main()
