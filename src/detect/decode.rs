@@ -147,7 +147,7 @@ pub fn decode(
         };
         let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
         if let Some(m) = d.identify(code, max_err) {
-            if best.map_or(true, |b| m.hamming < b.hamming) {
+            if best.is_none_or(|b| m.hamming < b.hamming) {
                 best = Some(Decoded {
                     dict: di,
                     id: m.id,

@@ -194,6 +194,7 @@ mod tests {
     #[test]
     fn square_becomes_clockwise_candidate() {
         let pts = square_contour(10, 20, 30);
+        #[allow(clippy::single_range_in_vec_init)] // a list of contours, here with one
         let c = Contours {
             contours: vec![Contour {
                 range: 0..pts.len(),

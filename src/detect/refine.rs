@@ -115,7 +115,7 @@ fn fit_side(
             if p0 < level && p1 >= level {
                 let f = (level - p0) / (p1 - p0);
                 let s = (j as f32 + f - steps as f32) * ds;
-                if best.map_or(true, |b: f32| s.abs() < b.abs()) {
+                if best.is_none_or(|b: f32| s.abs() < b.abs()) {
                     best = Some(s);
                 }
             }

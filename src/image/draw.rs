@@ -52,7 +52,11 @@ impl Canvas {
         if !x.is_finite() || !y.is_finite() {
             return;
         }
-        let r = radius.clamp(0.5, 1e4);
+        let r = if radius.is_nan() {
+            0.5
+        } else {
+            radius.clamp(0.5, 1e4)
+        };
         let (x0, x1) = ((x - r).floor() as i64, (x + r).ceil() as i64);
         let (y0, y1) = ((y - r).floor() as i64, (y + r).ceil() as i64);
         for yy in y0..=y1 {
