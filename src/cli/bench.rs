@@ -1,10 +1,10 @@
 //! `markerloc bench detect`: time detection on image files (decoding excluded).
 //! `markerloc bench pose`: time single-marker pose estimation on synthetic corners.
 
-use super::common::{build_detector, DetectorArgs};
+use super::common::{build_detector, load_or_report, DetectorArgs};
 use markerloc::geometry::camera::Camera;
 use markerloc::geometry::load_camera;
-use markerloc::image::io::load_gray;
+
 use markerloc::pose::{estimate_marker_pose, marker_object_points, MarkerPose, Pose, PoseOptions};
 use markerloc::synth::Rng;
 use nalgebra::{Rotation3, Vector3};
@@ -78,16 +78,9 @@ pub fn run(b: Bench) -> anyhow::Result<ExitCode> {
     let mut medians = Vec::new();
     let mut failed = false;
     for path in &args.images {
-        let img = match load_gray(path) {
-            Ok(i) => i,
-            Err(e) => {
-                failed = true;
-                println!(
-                    "{}",
-                    serde_json::json!({"image": path.display().to_string(), "error": format!("{e:#}")})
-                );
-                continue;
-            }
+        let Some(img) = load_or_report(path) else {
+            failed = true;
+            continue;
         };
         let view = img.view()?;
         let n = detector.detect(view).len(); // warm-up: buffers sized for this frame

@@ -110,3 +110,40 @@ fn parse_windows(s: &str) -> Result<(usize, usize, usize), String> {
         _ => Err(format!("expected MIN,MAX,STEP (three integers), got '{s}'")),
     }
 }
+
+/// Print the contract's per-image error line: {"image": PATH, "error": "..."}.
+pub fn report_image_error(path: &std::path::Path, e: impl std::fmt::Display) {
+    println!(
+        "{}",
+        serde_json::json!({"image": path.display().to_string(), "error": e.to_string()})
+    );
+}
+
+/// Load an image as grey, or print its error line and return None (the caller marks failure
+/// and goes on with the next image).
+pub fn load_or_report(path: &std::path::Path) -> Option<markerloc::image::GrayImage> {
+    match markerloc::image::io::load_gray(path) {
+        Ok(i) => Some(i),
+        Err(e) => {
+            report_image_error(path, format!("{e:#}"));
+            None
+        }
+    }
+}
+
+/// The calibration adapted to this image's size (scaled, or refused with the file named), or
+/// the image's error line and None.
+pub fn camera_or_report(
+    calib: &markerloc::geometry::Camera,
+    calib_path: &std::path::Path,
+    img: &markerloc::image::GrayImage,
+    path: &std::path::Path,
+) -> Option<markerloc::geometry::Camera> {
+    match calib.for_image(img.width() as u32, img.height() as u32) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            report_image_error(path, format!("{}: {e}", calib_path.display()));
+            None
+        }
+    }
+}

@@ -1,10 +1,10 @@
 //! `markerloc pose`: each marker's pose in the camera and the camera's position in the marker.
 
-use super::common::{annotate, build_detector, DetectorArgs};
+use super::common::{annotate, build_detector, camera_or_report, load_or_report, DetectorArgs};
 use markerloc::geometry::camera::Camera;
 use markerloc::geometry::load_camera;
 use markerloc::image::draw::{Canvas, BLUE, GREEN, RED};
-use markerloc::image::io::{load_gray, save_rgb};
+use markerloc::image::io::save_rgb;
 use markerloc::locate::camera_in_marker;
 use markerloc::pose::{axes_in_image, estimate_marker_pose, MarkerPose, PoseOptions};
 use std::path::{Path, PathBuf};
@@ -59,28 +59,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     prepare_draw_dir(args.draw.as_deref(), several)?;
     let mut failed = false;
     for path in &args.images {
-        let img = match load_gray(path) {
-            Ok(i) => i,
-            Err(e) => {
-                failed = true;
-                println!(
-                    "{}",
-                    serde_json::json!({"image": path.display().to_string(), "error": format!("{e:#}")})
-                );
-                continue;
-            }
+        let Some(img) = load_or_report(path) else {
+            failed = true;
+            continue;
         };
-        let camera = match calib.for_image(img.width() as u32, img.height() as u32) {
-            Ok(c) => c,
-            Err(e) => {
-                failed = true;
-                let msg = format!("{}: {e}", args.camera.display());
-                println!(
-                    "{}",
-                    serde_json::json!({"image": path.display().to_string(), "error": msg})
-                );
-                continue;
-            }
+        let Some(camera) = camera_or_report(&calib, &args.camera, &img, path) else {
+            failed = true;
+            continue;
         };
         let view = img.view()?;
         let markers = detector.detect(view).to_vec();
