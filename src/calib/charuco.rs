@@ -1,0 +1,219 @@
+//! ChArUco board detection as OpenCV's `CharucoDetector` (no camera matrix given): detect the
+//! markers, predict every chessboard corner from the homography of each neighbouring marker
+//! (local homography, so lens distortion across the board does not matter), average the
+//! predictions, refine with `cornerSubPix` in a window that cannot reach the markers' own
+//! corners, and keep the corners whose neighbouring markers were all seen (`minMarkers = 2`).
+//! Corner ids are OpenCV's (row by row over the inner corners), so boards printed by OpenCV and
+//! by `markerloc charuco` are interchangeable.
+
+use super::subpix::{corner_subpix, SubpixCriteria};
+use super::zhang::homography_4pt;
+use super::View;
+use crate::detect::{Detector, DetectorParams, Marker};
+use crate::image::ImageView;
+use crate::render::charuco::CharucoBoard;
+use nalgebra::{Matrix3, Vector3};
+
+/// What was found on one image.
+#[derive(Clone, Debug, Default)]
+pub struct CharucoDetection {
+    /// ChArUco corner ids (OpenCV's numbering), ascending.
+    pub ids: Vec<u32>,
+    /// Pixel positions of those corners.
+    pub corners: Vec<[f32; 2]>,
+    /// The board's markers that were detected.
+    pub markers: Vec<Marker>,
+}
+
+impl CharucoDetection {
+    /// Board/image correspondences for calibration.
+    pub fn view(&self, board: &CharucoBoard) -> View {
+        let obj = board.chessboard_corners();
+        let mut v = View::default();
+        for (&id, c) in self.ids.iter().zip(&self.corners) {
+            let o = obj[id as usize];
+            v.object.push([o[0], o[1]]);
+            v.image.push([c[0] as f64, c[1] as f64]);
+        }
+        v
+    }
+}
+
+/// A ChArUco detector for one board (the tables of neighbouring markers are computed once).
+pub struct CharucoDetector {
+    board: CharucoBoard,
+    detector: Detector,
+    /// Per chessboard corner: (marker index, index of that marker's corner nearest to it).
+    nearest: Vec<Vec<(usize, usize)>>,
+    /// Corners kept only when at least this many neighbouring markers were detected.
+    pub min_markers: usize,
+}
+
+impl CharucoDetector {
+    /// Detector for `board` with the given marker-detection parameters.
+    pub fn new(board: CharucoBoard, params: DetectorParams) -> anyhow::Result<Self> {
+        let detector = Detector::new(vec![board.dict.clone()], params)?;
+        let nearest = nearest_markers(&board);
+        Ok(Self {
+            board,
+            detector,
+            nearest,
+            min_markers: 2,
+        })
+    }
+
+    pub fn board(&self) -> &CharucoBoard {
+        &self.board
+    }
+
+    /// Detect the board in a grey image. Returns no corners when too few markers are seen.
+    pub fn detect(&mut self, img: ImageView<'_>) -> CharucoDetection {
+        let n_markers = self.board.marker_squares().len();
+        let mut by_id: Vec<Option<Marker>> = vec![None; n_markers];
+        for m in self.detector.detect(img) {
+            if let Some(slot) = by_id.get_mut(m.id as usize) {
+                *slot = Some(*m);
+            }
+        }
+        let markers: Vec<Marker> = by_id.iter().flatten().copied().collect();
+        // Homography board → image for every detected marker.
+        let homs: Vec<Option<Matrix3<f64>>> = by_id
+            .iter()
+            .enumerate()
+            .map(|(i, m)| {
+                let m = m.as_ref()?;
+                let obj = self.board.marker_object_corners(i)?;
+                let src = obj.map(|p| [p[0], p[1]]);
+                let dst = m.corners.map(|p| [p[0] as f64, p[1] as f64]);
+                homography_4pt(&src, &dst)
+            })
+            .collect();
+        let chess = self.board.chessboard_corners();
+        let mut out = CharucoDetection {
+            markers,
+            ..Default::default()
+        };
+        let crit = SubpixCriteria {
+            max_iter: 30,
+            eps: 0.1,
+        };
+        for (k, near) in self.nearest.iter().enumerate() {
+            let mut sum = [0f64; 2];
+            let mut count = 0usize;
+            for &(mi, _) in near {
+                if let Some(h) = homs[mi] {
+                    let p = h * Vector3::new(chess[k][0], chess[k][1], 1.0);
+                    if p.z.abs() > 1e-12 {
+                        sum[0] += p.x / p.z;
+                        sum[1] += p.y / p.z;
+                        count += 1;
+                    }
+                }
+            }
+            if count < self.min_markers.min(near.len()).max(1) {
+                continue;
+            }
+            // OpenCV averages the first two predictions (a corner has at most two neighbours).
+            let guess = [
+                (sum[0] / count as f64) as f32,
+                (sum[1] / count as f64) as f32,
+            ];
+            if !(guess[0].is_finite() && guess[1].is_finite())
+                || guess[0] < 0.0
+                || guess[1] < 0.0
+                || guess[0] >= img.width() as f32
+                || guess[1] >= img.height() as f32
+            {
+                continue;
+            }
+            // Window: distance to the nearest detected marker corner minus 2 px, in 1..=10
+            // (OpenCV's getMaximumSubPixWindowSizes), so the marker's own corner never pulls.
+            let mut min_d = f64::INFINITY;
+            for &(mi, ci) in near {
+                if let Some(m) = &by_id[mi] {
+                    let c = m.corners[ci];
+                    let d = (((c[0] - guess[0]) as f64).powi(2)
+                        + ((c[1] - guess[1]) as f64).powi(2))
+                    .sqrt();
+                    min_d = min_d.min(d);
+                }
+            }
+            let win = ((min_d - 2.0) as i64).clamp(1, 10) as usize;
+            let refined = corner_subpix(&img, guess, win, crit);
+            out.ids.push(k as u32);
+            out.corners.push(refined);
+        }
+        out
+    }
+}
+
+/// For every chessboard corner, the markers whose centres are nearest to it (two for every
+/// inner corner of a ChArUco board) and which corner of each marker is closest — OpenCV's
+/// `nearestMarkerIdx` / `nearestMarkerCorners`.
+fn nearest_markers(board: &CharucoBoard) -> Vec<Vec<(usize, usize)>> {
+    let n = board.marker_squares().len();
+    let objs: Vec<[[f64; 3]; 4]> = (0..n)
+        .filter_map(|i| board.marker_object_corners(i))
+        .collect();
+    let centres: Vec<[f64; 2]> = objs
+        .iter()
+        .map(|c| {
+            let x = c.iter().map(|p| p[0]).sum::<f64>() / 4.0;
+            let y = c.iter().map(|p| p[1]).sum::<f64>() / 4.0;
+            [x, y]
+        })
+        .collect();
+    let tol = 1e-6 * board.square_length.max(1e-12);
+    board
+        .chessboard_corners()
+        .iter()
+        .map(|p| {
+            let d: Vec<f64> = centres
+                .iter()
+                .map(|c| ((c[0] - p[0]).powi(2) + (c[1] - p[1]).powi(2)).sqrt())
+                .collect();
+            let min = d.iter().cloned().fold(f64::INFINITY, f64::min);
+            (0..n)
+                .filter(|&i| d[i] - min < tol)
+                .map(|i| {
+                    let ci = (0..4)
+                        .min_by(|&a, &b| {
+                            let da =
+                                (objs[i][a][0] - p[0]).powi(2) + (objs[i][a][1] - p[1]).powi(2);
+                            let db =
+                                (objs[i][b][0] - p[0]).powi(2) + (objs[i][b][1] - p[1]).powi(2);
+                            da.total_cmp(&db)
+                        })
+                        .unwrap_or(0);
+                    (i, ci)
+                })
+                .collect()
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dictionary::Dictionary;
+
+    #[test]
+    fn every_inner_corner_has_two_neighbour_markers() {
+        for legacy in [false, true] {
+            let d = Dictionary::predefined("DICT_4X4_50").unwrap();
+            let b = CharucoBoard::new(5, 6, 0.04, 0.02, d, legacy).unwrap();
+            let near = nearest_markers(&b);
+            assert_eq!(near.len(), 4 * 5);
+            for (k, n) in near.iter().enumerate() {
+                assert_eq!(n.len(), 2, "corner {k}");
+                // The chosen marker corner is the one diagonal towards the chessboard corner.
+                let p = b.chessboard_corners()[k];
+                for &(mi, ci) in n {
+                    let c = b.marker_object_corners(mi).unwrap()[ci];
+                    let d = ((c[0] - p[0]).powi(2) + (c[1] - p[1]).powi(2)).sqrt();
+                    assert!((d - 0.01 * 2f64.sqrt()).abs() < 1e-6, "{d}");
+                }
+            }
+        }
+    }
+}

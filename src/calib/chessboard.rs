@@ -1,0 +1,1 @@
+//! Chessboard detection (placeholder until the detector lands).
