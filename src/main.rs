@@ -36,6 +36,8 @@ enum Command {
     Dictionary(cli::dictionary::Args),
     /// Render synthetic marker scenes with exact ground truth (tests, evaluation, demos).
     Synth(Box<cli::synth::Args>),
+    /// Calibrate a camera from photos of a ChArUco board or a chessboard (OpenCV YAML + JSON).
+    Calibrate(Box<cli::calibrate::Args>),
 }
 
 fn main() -> std::process::ExitCode {
@@ -50,6 +52,7 @@ fn main() -> std::process::ExitCode {
         Command::Sheet(a) => cli::sheet::run(a),
         Command::Dictionary(a) => cli::dictionary::run(a),
         Command::Synth(args) => cli::synth::run(*args),
+        Command::Calibrate(args) => cli::calibrate::run(*args),
     };
     match result {
         Ok(code) => code,

@@ -1,6 +1,7 @@
 //! One file per subcommand: each has an `Args` (clap) and a `run` returning the exit code.
 
 pub mod bench;
+pub mod calibrate;
 pub mod charuco;
 pub mod common;
 pub mod demo;
