@@ -341,7 +341,7 @@ pub fn calibrate(
     let mut cost = total(&k, &poses);
     let mut lambda = 1e-3;
     let mut iterations = 0;
-    let max_iter = 200;
+    let max_iter = 100;
     while iterations < max_iter {
         iterations += 1;
         let n = build_normal(&k, &pm, &poses, views);

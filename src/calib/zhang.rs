@@ -1,8 +1,8 @@
 //! Closed-form start for calibration (Zhang 2000): one plane-to-image homography per view
 //! (normalised DLT), intrinsics from the constraints each homography puts on the image of the
 //! absolute conic, then each view's pose from K⁻¹H. Distortion starts at zero; `refine` does
-//! the rest. With fewer than three views (or a degenerate set) the principal point is fixed at
-//! the image centre and only the focal lengths are solved, as OpenCV's `initIntrinsicParams2D`.
+//! the rest. The start used is OpenCV's `initIntrinsicParams2D` (principal point at the image
+//! centre, focal lengths solved), with Zhang's full solution as the fallback (see below why).
 
 use super::View;
 use crate::geometry::Pose;
@@ -128,7 +128,7 @@ pub fn intrinsics_from_homographies(
             }
         }
     }
-    focal_with_centred_principal_point(hs, w, h)
+    None
 }
 
 /// OpenCV's `initIntrinsicParams2D`: principal point at the centre, focal lengths from the
@@ -238,7 +238,7 @@ mod tests {
                 homography_dlt(&grid, &img).unwrap()
             })
             .collect();
-        let est = intrinsics_from_homographies(&hs, 640, 480).unwrap();
+        let est = zhang_intrinsics(&hs, 640.0, 480.0).unwrap();
         for i in 0..4 {
             assert!((est[i] - k[i]).abs() < 1e-6 * k[i], "{est:?} vs {k:?}");
         }
