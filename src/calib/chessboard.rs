@@ -1,8 +1,303 @@
-//! Chessboard detection: the inner corners of a COLSxROWS board in OpenCV's order.
+//! Chessboard detection: the inner corners of a COLSxROWS board, row by row as OpenCV's
+//! `findChessboardCorners` + `cornerSubPix` return them.
+//!
+//! Route: saddle points instead of OpenCV's quad dilation, because a saddle survives blur,
+//! strong perspective and uneven light where binarised squares merge or break. (1) Gaussian blur
+//! (σ = 2 px) and the Hessian; the response −det H is large only at X-junctions. (2) Local maxima
+//! above a fraction of the strongest. (3) Grid growing from a seed: the two nearest non-parallel
+//! neighbours give the lattice directions, then each node predicts its neighbours by linear
+//! extrapolation and takes the nearest candidate within 35% of the local spacing. A seed
+//! succeeds only when the grown lattice is exactly cols×rows (either way round), so clutter
+//! saddles around the board cannot be taken in. (4) `cornerSubPix` with a window bounded by the
+//! spacing. The order is fixed so that columns run along the row direction with the board's
+//! handedness preserved (object x × y points into the image), first corner nearest the top left.
 
+use super::subpix::{corner_subpix, SubpixCriteria};
 use crate::image::ImageView;
+use std::collections::HashMap;
 
 /// Inner corners of a `cols`×`rows` chessboard, row by row, or `None` ("board not found").
-pub fn find_chessboard(_img: &ImageView, _cols: usize, _rows: usize) -> Option<Vec<[f32; 2]>> {
+pub fn find_chessboard(img: &ImageView, cols: usize, rows: usize) -> Option<Vec<[f32; 2]>> {
+    if cols < 2 || rows < 2 || img.width() < 16 || img.height() < 16 {
+        return None;
+    }
+    let cands = saddle_candidates(img, cols * rows);
+    let mut order: Vec<usize> = (0..cands.len()).collect();
+    order.sort_by(|&a, &b| cands[b].2.total_cmp(&cands[a].2));
+    for &seed in order.iter().take(60) {
+        // Board corners have similar contrast; weak saddles (mid-edge blips, texture) are
+        // left out relative to the seed, so they cannot be taken into the lattice.
+        let floor = 0.2 * cands[seed].2;
+        let keep: Vec<usize> = (0..cands.len()).filter(|&i| cands[i].2 >= floor).collect();
+        let pts: Vec<[f32; 2]> = keep.iter().map(|&i| [cands[i].0, cands[i].1]).collect();
+        let resp: Vec<f32> = keep.iter().map(|&i| cands[i].2).collect();
+        let Some(s) = keep.iter().position(|&i| i == seed) else {
+            continue;
+        };
+        if let Some(grid) = grow(&pts, &resp, s, cols, rows) {
+            let spacing = min_spacing(&grid, cols, rows);
+            let half = ((0.4 * spacing) as usize).clamp(2, 11);
+            let crit = SubpixCriteria {
+                max_iter: 30,
+                eps: 0.001,
+            };
+            return Some(
+                grid.iter()
+                    .map(|&p| corner_subpix(img, p, half, crit))
+                    .collect(),
+            );
+        }
+    }
     None
+}
+
+fn min_spacing(g: &[[f32; 2]], cols: usize, rows: usize) -> f32 {
+    let mut m = f32::INFINITY;
+    for r in 0..rows {
+        for c in 0..cols {
+            let p = g[r * cols + c];
+            for q in [
+                (c + 1 < cols).then(|| g[r * cols + c + 1]),
+                (r + 1 < rows).then(|| g[(r + 1) * cols + c]),
+            ]
+            .into_iter()
+            .flatten()
+            {
+                m = m.min(((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt());
+            }
+        }
+    }
+    m
+}
+
+fn gaussian_blur(img: &ImageView, sigma: f32) -> Vec<f32> {
+    let (w, h) = (img.width(), img.height());
+    let r = (3.0 * sigma).ceil() as isize;
+    let k: Vec<f32> = (-r..=r)
+        .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let s: f32 = k.iter().sum();
+    let k: Vec<f32> = k.iter().map(|v| v / s).collect();
+    let mut tmp = vec![0f32; w * h];
+    for y in 0..h {
+        let row = img.row(y);
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (i, kv) in k.iter().enumerate() {
+                let xx = (x as isize + i as isize - r).clamp(0, w as isize - 1) as usize;
+                acc += kv * row[xx] as f32;
+            }
+            tmp[y * w + x] = acc;
+        }
+    }
+    let mut out = vec![0f32; w * h];
+    for y in 0..h {
+        for (i, kv) in k.iter().enumerate() {
+            let yy = (y as isize + i as isize - r).clamp(0, h as isize - 1) as usize;
+            let src = &tmp[yy * w..yy * w + w];
+            let dst = &mut out[y * w..y * w + w];
+            for x in 0..w {
+                dst[x] += kv * src[x];
+            }
+        }
+    }
+    out
+}
+
+/// Saddle points (x, y, response) after non-maximum suppression.
+fn saddle_candidates(img: &ImageView, expected: usize) -> Vec<(f32, f32, f32)> {
+    let (w, h) = (img.width(), img.height());
+    let b = gaussian_blur(img, 2.0);
+    let mut resp = vec![0f32; w * h];
+    let mut max = 0f32;
+    for y in 2..h - 2 {
+        for x in 2..w - 2 {
+            let i = y * w + x;
+            let ixx = b[i + 2] - 2.0 * b[i] + b[i - 2];
+            let iyy = b[i + 2 * w] - 2.0 * b[i] + b[i - 2 * w];
+            let ixy =
+                (b[i + 2 * w + 2] - b[i + 2 * w - 2] - b[i - 2 * w + 2] + b[i - 2 * w - 2]) / 4.0;
+            let r = ixy * ixy - ixx * iyy;
+            if r > 0.0 {
+                resp[i] = r;
+                max = max.max(r);
+            }
+        }
+    }
+    let thr = 0.01 * max;
+    let nms = 4usize;
+    let mut out = Vec::new();
+    for y in nms..h.saturating_sub(nms) {
+        for x in nms..w - nms {
+            let v = resp[y * w + x];
+            if v <= thr {
+                continue;
+            }
+            let mut is_max = true;
+            'n: for yy in y - nms..=y + nms {
+                for xx in x - nms..=x + nms {
+                    let u = resp[yy * w + xx];
+                    if u > v || (u == v && (yy, xx) < (y, x)) {
+                        is_max = false;
+                        break 'n;
+                    }
+                }
+            }
+            if is_max {
+                out.push((x as f32, y as f32, v));
+            }
+        }
+    }
+    out.sort_by(|a, b| b.2.total_cmp(&a.2));
+    out.truncate((expected * 20).max(500));
+    out
+}
+
+fn dist2(a: [f32; 2], b: [f32; 2]) -> f32 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
+}
+
+/// Grow a lattice from `seed`; `Some(corners row by row)` when it is exactly cols×rows.
+fn grow(
+    pts: &[[f32; 2]],
+    resp: &[f32],
+    seed: usize,
+    cols: usize,
+    rows: usize,
+) -> Option<Vec<[f32; 2]>> {
+    let p0 = pts[seed];
+    let mut near: Vec<usize> = (0..pts.len()).filter(|&i| i != seed).collect();
+    near.sort_by(|&a, &b| dist2(pts[a], p0).total_cmp(&dist2(pts[b], p0)));
+    near.truncate(8);
+    let a = *near.first()?;
+    let da = [pts[a][0] - p0[0], pts[a][1] - p0[1]];
+    let la = dist2(pts[a], p0).sqrt();
+    let b = *near.iter().skip(1).find(|&&i| {
+        let d = [pts[i][0] - p0[0], pts[i][1] - p0[1]];
+        let l = (d[0] * d[0] + d[1] * d[1]).sqrt();
+        let cos = (d[0] * da[0] + d[1] * da[1]) / (l * la);
+        cos.abs() < 0.85 && l < 2.0 * la
+    })?;
+    let mut grid: HashMap<(i32, i32), usize> = HashMap::new();
+    let mut used = vec![false; pts.len()];
+    for (k, i) in [((0, 0), seed), ((1, 0), a), ((0, 1), b)] {
+        grid.insert(k, i);
+        used[i] = true;
+    }
+    // Growth may run a little past the board (outer L-junctions, print border); bounded here
+    // and cut back to the best complete cols×rows window below.
+    let maxside = cols.max(rows) as i32 + 3;
+    let mut changed = true;
+    while changed {
+        changed = false;
+        let keys: Vec<(i32, i32)> = grid.keys().copied().collect();
+        for (i, j) in keys {
+            for (di, dj) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
+                let t = (i + di, j + dj);
+                if grid.contains_key(&t) {
+                    continue;
+                }
+                let p = pts[grid[&(i, j)]];
+                // Step along this axis: from the node behind, else from a neighbouring line.
+                let step = if let Some(&q) = grid.get(&(i - di, j - dj)) {
+                    Some([p[0] - pts[q][0], p[1] - pts[q][1]])
+                } else {
+                    [(dj, di), (-dj, -di)].iter().find_map(|&(oi, oj)| {
+                        let s = grid.get(&(i + oi, j + oj))?;
+                        let e = grid.get(&(i + oi + di, j + oj + dj))?;
+                        Some([pts[*e][0] - pts[*s][0], pts[*e][1] - pts[*s][1]])
+                    })
+                };
+                let Some(step) = step else { continue };
+                let pred = [p[0] + step[0], p[1] + step[1]];
+                let tol2 = 0.35f32.powi(2) * (step[0] * step[0] + step[1] * step[1]);
+                let best = (0..pts.len())
+                    .filter(|&k| !used[k])
+                    .map(|k| (k, dist2(pts[k], pred)))
+                    .filter(|&(_, d)| d < tol2)
+                    .min_by(|x, y| x.1.total_cmp(&y.1));
+                if let Some((k, _)) = best {
+                    grid.insert(t, k);
+                    used[k] = true;
+                    changed = true;
+                }
+            }
+        }
+        let (mi, ma) = extent(&grid);
+        if ma.0 - mi.0 + 1 > maxside || ma.1 - mi.1 + 1 > maxside {
+            return None;
+        }
+    }
+    let (mi, ma) = extent(&grid);
+    // The complete window (either orientation) with the strongest total response.
+    let mut best: Option<(f32, i32, i32, bool)> = None;
+    for transposed in [false, true] {
+        let (ww, wh) = if transposed {
+            (rows, cols)
+        } else {
+            (cols, rows)
+        };
+        let (ww, wh) = (ww as i32, wh as i32);
+        for i0 in mi.0..=ma.0 - ww + 1 {
+            for j0 in mi.1..=ma.1 - wh + 1 {
+                let mut sum = 0f32;
+                let mut full = true;
+                'w: for i in i0..i0 + ww {
+                    for j in j0..j0 + wh {
+                        match grid.get(&(i, j)) {
+                            Some(&k) => sum += resp[k],
+                            None => {
+                                full = false;
+                                break 'w;
+                            }
+                        }
+                    }
+                }
+                if full && best.is_none_or(|b| sum > b.0) {
+                    best = Some((sum, i0, j0, transposed));
+                }
+            }
+        }
+    }
+    let (_, i0, j0, transposed) = best?;
+    let at = |i: usize, j: usize| pts[grid[&(i0 + i as i32, j0 + j as i32)]];
+    // Rows of `cols` corners: along grid i, or along j when the window is transposed.
+    let mut out: Vec<[f32; 2]> = if !transposed {
+        (0..rows)
+            .flat_map(|r| (0..cols).map(move |c| (c, r)))
+            .map(|(c, r)| at(c, r))
+            .collect()
+    } else {
+        (0..rows)
+            .flat_map(|r| (0..cols).map(move |c| (r, c)))
+            .map(|(i, j)| at(i, j))
+            .collect()
+    };
+    // Keep the board's handedness: row direction × column direction > 0 in image coordinates.
+    let x = [out[cols - 1][0] - out[0][0], out[cols - 1][1] - out[0][1]];
+    let y = [
+        out[(rows - 1) * cols][0] - out[0][0],
+        out[(rows - 1) * cols][1] - out[0][1],
+    ];
+    if x[0] * y[1] - x[1] * y[0] < 0.0 {
+        for r in 0..rows {
+            out[r * cols..(r + 1) * cols].reverse();
+        }
+    }
+    // Of the two remaining (180°-rotated) orders, start nearest the image's top-left.
+    let (f, l) = (out[0], out[out.len() - 1]);
+    if l[0] + l[1] < f[0] + f[1] {
+        out.reverse();
+    }
+    Some(out)
+}
+
+fn extent(g: &HashMap<(i32, i32), usize>) -> ((i32, i32), (i32, i32)) {
+    let mut mi = (i32::MAX, i32::MAX);
+    let mut ma = (i32::MIN, i32::MIN);
+    for &(i, j) in g.keys() {
+        mi = (mi.0.min(i), mi.1.min(j));
+        ma = (ma.0.max(i), ma.1.max(j));
+    }
+    (mi, ma)
 }

@@ -85,14 +85,22 @@ fn vij(h: &Matrix3<f64>, i: usize, j: usize) -> [f64; 6] {
     ]
 }
 
-/// Intrinsics (fx, fy, cx, cy) from homographies; zero skew. Falls back to a centred principal
-/// point when the full solution is unavailable or implausible.
+/// Starting intrinsics (fx, fy, cx, cy) from homographies, zero skew: OpenCV's centred-principal-
+/// point solution first, Zhang's full solution when that fails. Why not Zhang first: with few or
+/// similar views the principal point is barely observable, and the centred start is a mild prior
+/// that keeps results comparable with OpenCV's. On well-spread views both reach the same optimum.
 pub fn intrinsics_from_homographies(
     hs: &[Matrix3<f64>],
     width: u32,
     height: u32,
 ) -> Option<[f64; 4]> {
     let (w, h) = (width as f64, height as f64);
+    focal_with_centred_principal_point(hs, w, h).or_else(|| zhang_intrinsics(hs, w, h))
+}
+
+/// Zhang's closed form for (fx, fy, cx, cy), zero skew; needs ≥ 3 views. `None` when the
+/// conic is not positive definite or the result is implausible.
+pub fn zhang_intrinsics(hs: &[Matrix3<f64>], w: f64, h: f64) -> Option<[f64; 4]> {
     if hs.len() >= 3 {
         // Zero skew is imposed as an extra equation B12 = 0 (Zhang, §3.1 with γ = 0).
         let mut v = DMatrix::<f64>::zeros(2 * hs.len() + 1, 6);
