@@ -137,6 +137,9 @@ struct Normal {
     g_v: Vec<SVector<f64, 6>>,
 }
 
+/// A ± perturbed pose (R+, t+, R−, t−) and the difference step 2h.
+type PoseStep = (Matrix3<f64>, [f64; 3], Matrix3<f64>, [f64; 3], f64);
+
 fn build_normal(k: &[f64; 12], pm: &Params, poses: &[[f64; 6]], views: &[View]) -> Normal {
     let ni = pm.free.len();
     let mut n = Normal {
@@ -168,7 +171,7 @@ fn build_normal(k: &[f64; 12], pm: &Params, poses: &[[f64; 6]], views: &[View]) 
     for (v, p) in views.iter().zip(poses) {
         let r = rodrigues([p[0], p[1], p[2]]);
         let t = [p[3], p[4], p[5]];
-        let psteps: Vec<(Matrix3<f64>, [f64; 3], Matrix3<f64>, [f64; 3], f64)> = (0..6)
+        let psteps: Vec<PoseStep> = (0..6)
             .map(|j| {
                 let h = if j < 3 {
                     1e-7
