@@ -5,12 +5,11 @@
 //! `charuco` (CharucoDetector: markers → local-homography corner prediction → cornerSubPix) or
 //! `chessboard` (findChessboardCorners + cornerSubPix), then `zhang` (closed-form start from
 //! plane homographies) and `refine` (Levenberg–Marquardt over all parameters, as
-//! calibrateCamera), with `report` turning the fit into per-view errors and the JSON summary.
+//! calibrateCamera) with per-view errors and standard deviations.
 
 pub mod charuco;
 pub mod chessboard;
 pub mod refine;
-pub mod report;
 pub mod subpix;
 pub mod zhang;
 

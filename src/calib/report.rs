@@ -1,1 +1,0 @@
-//! Calibration summary (placeholder).
