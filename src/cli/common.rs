@@ -71,7 +71,13 @@ pub fn annotate(img: &ImageView, markers: &[Marker], dicts: &[Dictionary]) -> Ca
         let s = scale as usize * 2;
         let w = Canvas::text_width(&label, s) as f64;
         let (tx, ty) = (cx - w / 2.0, cy - 3.5 * s as f64);
-        c.fill_rect(tx - s as f64, ty - s as f64, w + s as f64, 9.0 * s as f64, [0, 0, 0]);
+        c.fill_rect(
+            tx - s as f64,
+            ty - s as f64,
+            w + s as f64,
+            9.0 * s as f64,
+            [0, 0, 0],
+        );
         c.text(tx, ty, &label, s, YELLOW);
     }
     c
