@@ -36,6 +36,8 @@ enum Command {
     Dictionary(cli::dictionary::Args),
     /// Render synthetic marker scenes with exact ground truth (tests, evaluation, demos).
     Synth(Box<cli::synth::Args>),
+    /// The on-robot job: frames → markers → robot pose → JSON lines / UDP (embedded default: synthetic).
+    Run(Box<cli::run::Args>),
 }
 
 fn main() -> std::process::ExitCode {
@@ -50,6 +52,7 @@ fn main() -> std::process::ExitCode {
         Command::Sheet(a) => cli::sheet::run(a),
         Command::Dictionary(a) => cli::dictionary::run(a),
         Command::Synth(args) => cli::synth::run(*args),
+        Command::Run(args) => cli::run::run(*args),
     };
     match result {
         Ok(code) => code,

@@ -46,6 +46,8 @@ pub struct Fix {
     pub pose: Option<FixPose>,
     /// The source's exact robot pose in the fix's frame (synthetic source only).
     pub truth_position: Option<[f64; 3]>,
+    /// The source's exact planar heading (radians) in the fix's frame (synthetic source only).
+    pub truth_heading: Option<f64>,
 }
 
 /// A robot pose estimate and its quality.
@@ -147,10 +149,8 @@ impl Pipeline {
             pose: t2 - t1,
             total: t2 - t0,
         };
-        let truth_position = match (frame.truth, &pose, &self.localiser) {
-            (Some(t), Some(p), Localiser::Map(_)) if p.frame == FixFrame::World => {
-                Some(t.translation.into())
-            }
+        let truth = match (frame.truth, &pose, &self.localiser) {
+            (Some(t), Some(p), Localiser::Map(_)) if p.frame == FixFrame::World => Some(t),
             _ => None,
         };
         Fix {
@@ -158,7 +158,8 @@ impl Pipeline {
             t_capture_us: frame.t_capture_us,
             latency_us: 0,
             pose,
-            truth_position,
+            truth_position: truth.map(|t| t.translation.into()),
+            truth_heading: truth.map(|t| planar(&t, self.locate.plane).heading),
         }
     }
 
@@ -324,6 +325,8 @@ pub struct RunStats {
     /// Position error vs truth (µm, to keep integer samples) for frames with truth.
     pub error_um: Samples,
     pub sq_error_sum: f64,
+    /// |heading error| (µrad) for frames with truth.
+    pub heading_error_urad: Samples,
     pub truth_frames: u64,
     pub published: u64,
     pub dropped: u64,
@@ -343,6 +346,7 @@ impl RunStats {
             latency_us: Samples::with_capacity(capacity),
             error_um: Samples::with_capacity(capacity),
             sq_error_sum: 0.0,
+            heading_error_urad: Samples::with_capacity(capacity),
             truth_frames: 0,
             published: 0,
             dropped: 0,
@@ -429,6 +433,13 @@ pub fn run(
                 let e = (p.robot.translation - nalgebra::Vector3::from(tp)).norm();
                 stats.error_um.push((e * 1e6).min(u32::MAX as f64) as u32);
                 stats.sq_error_sum += e * e;
+            }
+            if let Some(th) = fix.truth_heading {
+                let d = (p.heading - th + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                    - std::f64::consts::PI;
+                stats
+                    .heading_error_urad
+                    .push((d.abs() * 1e6).min(u32::MAX as f64) as u32);
             }
         }
         if frame.truth.is_some() {

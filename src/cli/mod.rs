@@ -8,5 +8,6 @@ pub mod detect;
 pub mod dictionaries;
 pub mod dictionary;
 pub mod marker;
+pub mod run;
 pub mod sheet;
 pub mod synth;

@@ -1,0 +1,298 @@
+//! `markerloc run`'s configuration: one TOML file (documented example: board/markerloc.toml).
+//!
+//! Every section and key is optional, so an empty file — or none — is the embedded default
+//! (synthetic source, built-in map, JSON lines on stdout). Unknown keys are errors: a typo must
+//! not silently fall back to a default on a robot. Errors name the file, the key and the reason
+//! (TOML syntax and type errors come with toml's line/column).
+
+use crate::detect::{CornerRefinement, DetectorParams};
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    #[serde(default)]
+    pub camera: CameraSection,
+    #[serde(default)]
+    pub markers: MarkersSection,
+    #[serde(default)]
+    pub robot: RobotSection,
+    #[serde(default)]
+    pub source: SourceSection,
+    /// Output specs, several at once: `jsonl:-`, `udp:HOST:PORT`.
+    pub outputs: Option<Vec<String>>,
+    #[serde(default)]
+    pub detector: DetectorSection,
+    #[serde(default)]
+    pub pose: PoseSection,
+    #[serde(default)]
+    pub health: HealthSection,
+}
+
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSection {
+    /// Calibration file (OpenCV YAML/JSON, ROS YAML) for the capture resolution.
+    pub calibration: Option<PathBuf>,
+}
+
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MarkersSection {
+    pub dictionary: Option<String>,
+    /// Side of the black square, metres.
+    pub length: Option<f64>,
+    /// Per-id sides, metres: `{ "3" = 0.30 }`.
+    pub lengths: Option<BTreeMap<String, f64>>,
+    /// Marker map file (world poses); with it fixes are in world coordinates.
+    pub map: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Mount {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    #[serde(default)]
+    pub roll: f64,
+    #[serde(default)]
+    pub pitch: f64,
+    #[serde(default)]
+    pub yaw: f64,
+}
+
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSection {
+    /// Camera in the robot frame (metres, degrees; forward-facing camera turned by roll/pitch/yaw).
+    pub camera_to_robot: Option<Mount>,
+    /// Ground plane for heading without a map: "z-up" or "wall-marker".
+    pub plane: Option<String>,
+}
+
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SourceSection {
+    /// `synthetic`, `images:DIR`, `stdin:WxH:yuv420|gray`.
+    pub spec: Option<String>,
+    /// Stop after this many frames.
+    pub frames: Option<u64>,
+    #[serde(default)]
+    pub synthetic: SyntheticSection,
+}
+
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SyntheticSection {
+    pub width: Option<usize>,
+    pub height: Option<usize>,
+    pub fps: Option<f64>,
+    pub unique: Option<usize>,
+    pub seed: Option<u64>,
+}
+
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorSection {
+    pub threads: Option<usize>,
+    pub adaptive_thresh_win_size_min: Option<usize>,
+    pub adaptive_thresh_win_size_max: Option<usize>,
+    pub adaptive_thresh_win_size_step: Option<usize>,
+    pub adaptive_thresh_constant: Option<f64>,
+    pub min_marker_perimeter_rate: Option<f64>,
+    pub error_correction_rate: Option<f64>,
+    pub detect_inverted_marker: Option<bool>,
+    /// "lines" (sub-pixel) or "none".
+    pub corner_refinement: Option<String>,
+}
+
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PoseSection {
+    pub max_reproj_px: Option<f64>,
+    pub ambiguity_threshold: Option<f64>,
+}
+
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct HealthSection {
+    /// Seconds between health lines on stderr; 0 = off.
+    pub every_s: Option<f64>,
+}
+
+impl Config {
+    /// Read, parse and validate; relative paths are made relative to the file's folder.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("{}: cannot read config: {e}", path.display()))?;
+        let mut c =
+            Self::from_toml_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        let fix = |p: &mut Option<PathBuf>| {
+            if let Some(x) = p {
+                if x.is_relative() {
+                    *x = base.join(&*x);
+                }
+            }
+        };
+        fix(&mut c.camera.calibration);
+        fix(&mut c.markers.map);
+        Ok(c)
+    }
+
+    /// Parse and validate TOML text. Errors: "key: reason" (syntax/type errors with line/col).
+    pub fn from_toml_str(text: &str) -> Result<Self, String> {
+        let c: Config = toml::from_str(text).map_err(|e| format!("invalid config: {e}"))?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Value checks serde cannot express. Each error starts with the key.
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = |key: &str, v: Option<f64>| match v {
+            Some(x) if !(x.is_finite() && x > 0.0) => {
+                Err(format!("{key}: must be a positive number, got {x}"))
+            }
+            _ => Ok(()),
+        };
+        pos("markers.length", self.markers.length)?;
+        if let Some(ls) = &self.markers.lengths {
+            for (k, v) in ls {
+                k.trim().parse::<u32>().map_err(|_| {
+                    format!("markers.lengths.{k}: the key must be a marker id (a whole number)")
+                })?;
+                pos(&format!("markers.lengths.{k}"), Some(*v))?;
+            }
+        }
+        if let Some(d) = &self.markers.dictionary {
+            if d.trim().is_empty() {
+                return Err("markers.dictionary: empty".into());
+            }
+        }
+        if let Some(m) = &self.robot.camera_to_robot {
+            let v = [m.x, m.y, m.z, m.roll, m.pitch, m.yaw];
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err("robot.camera_to_robot: values must be finite".into());
+            }
+        }
+        if let Some(p) = &self.robot.plane {
+            parse_plane(p).map_err(|e| format!("robot.plane: {e}"))?;
+        }
+        if let Some(s) = &self.source.spec {
+            crate::source::parse_spec(s).map_err(|e| format!("source.spec: {e}"))?;
+        }
+        if self.source.frames == Some(0) {
+            return Err("source.frames: must be at least 1".into());
+        }
+        let syn = &self.source.synthetic;
+        for (k, v) in [("width", syn.width), ("height", syn.height)] {
+            if let Some(v) = v {
+                if !(32..=4096).contains(&v) {
+                    return Err(format!("source.synthetic.{k}: {v} is outside 32..4096"));
+                }
+            }
+        }
+        if let Some(f) = syn.fps {
+            if !(f.is_finite() && f >= 0.0) {
+                return Err(format!(
+                    "source.synthetic.fps: must be ≥ 0 (0 = unpaced), got {f}"
+                ));
+            }
+        }
+        if syn.unique == Some(0) {
+            return Err("source.synthetic.unique: must be at least 1".into());
+        }
+        if let Some(outs) = &self.outputs {
+            if outs.is_empty() {
+                return Err("outputs: empty list (give at least one, e.g. [\"jsonl:-\"])".into());
+            }
+            for (i, o) in outs.iter().enumerate() {
+                crate::sink::check_spec(o).map_err(|e| format!("outputs[{i}]: {e}"))?;
+            }
+        }
+        self.detector_params(DetectorParams::default())
+            .map_err(|e| format!("detector: {e}"))?;
+        pos("pose.max_reproj_px", self.pose.max_reproj_px)?;
+        if let Some(a) = self.pose.ambiguity_threshold {
+            if !(a.is_finite() && (0.0..=1.0).contains(&a)) {
+                return Err(format!(
+                    "pose.ambiguity_threshold: must be in 0..1, got {a}"
+                ));
+            }
+        }
+        if let Some(h) = self.health.every_s {
+            if !(h.is_finite() && h >= 0.0) {
+                return Err(format!("health.every_s: must be ≥ 0, got {h}"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Detector parameters: `base` with this file's overrides, validated.
+    pub fn detector_params(&self, base: DetectorParams) -> Result<DetectorParams, String> {
+        let d = &self.detector;
+        let mut p = base;
+        if let Some(v) = d.threads {
+            if v == 0 {
+                return Err("threads: must be at least 1".into());
+            }
+            p.threads = v;
+        }
+        if let Some(v) = d.adaptive_thresh_win_size_min {
+            p.adaptive_thresh_win_size_min = v;
+        }
+        if let Some(v) = d.adaptive_thresh_win_size_max {
+            p.adaptive_thresh_win_size_max = v;
+        }
+        if let Some(v) = d.adaptive_thresh_win_size_step {
+            p.adaptive_thresh_win_size_step = v;
+        }
+        if let Some(v) = d.adaptive_thresh_constant {
+            p.adaptive_thresh_constant = v;
+        }
+        if let Some(v) = d.min_marker_perimeter_rate {
+            p.min_marker_perimeter_rate = v;
+        }
+        if let Some(v) = d.error_correction_rate {
+            p.error_correction_rate = v;
+        }
+        if let Some(v) = d.detect_inverted_marker {
+            p.detect_inverted_marker = v;
+        }
+        if let Some(v) = &d.corner_refinement {
+            p.corner_refinement = match v.as_str() {
+                "lines" => CornerRefinement::Lines,
+                "none" => CornerRefinement::None,
+                o => {
+                    return Err(format!(
+                        "corner_refinement: '{o}' is not \"lines\" or \"none\""
+                    ))
+                }
+            };
+        }
+        p.validate().map_err(|e| format!("{e:#}"))?;
+        Ok(p)
+    }
+
+    /// Per-id lengths as (id, metres).
+    pub fn lengths(&self) -> Vec<(u32, f64)> {
+        self.markers
+            .lengths
+            .iter()
+            .flatten()
+            .filter_map(|(k, v)| k.trim().parse().ok().map(|id| (id, *v)))
+            .collect()
+    }
+}
+
+/// "z-up" or "wall-marker".
+pub fn parse_plane(s: &str) -> Result<crate::locate::GroundPlane, String> {
+    match s {
+        "z-up" => Ok(crate::locate::GroundPlane::ZUp),
+        "wall-marker" => Ok(crate::locate::GroundPlane::WallMarker),
+        o => Err(format!("'{o}' is not \"z-up\" or \"wall-marker\"")),
+    }
+}
