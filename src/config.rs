@@ -21,8 +21,8 @@ pub struct Config {
     pub robot: RobotSection,
     #[serde(default)]
     pub source: SourceSection,
-    /// Output specs, several at once: `jsonl:-`, `udp:HOST:PORT`.
-    pub outputs: Option<Vec<String>>,
+    #[serde(default)]
+    pub output: OutputSection,
     #[serde(default)]
     pub detector: DetectorSection,
     #[serde(default)]
@@ -92,6 +92,13 @@ pub struct SyntheticSection {
     pub fps: Option<f64>,
     pub unique: Option<usize>,
     pub seed: Option<u64>,
+}
+
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct OutputSection {
+    /// Output specs, several at once: `jsonl:-`, `udp:HOST:PORT`.
+    pub targets: Option<Vec<String>>,
 }
 
 #[derive(Clone, Debug, Default, Deserialize, PartialEq)]
@@ -205,12 +212,14 @@ impl Config {
         if syn.unique == Some(0) {
             return Err("source.synthetic.unique: must be at least 1".into());
         }
-        if let Some(outs) = &self.outputs {
+        if let Some(outs) = &self.output.targets {
             if outs.is_empty() {
-                return Err("outputs: empty list (give at least one, e.g. [\"jsonl:-\"])".into());
+                return Err(
+                    "output.targets: empty list (give at least one, e.g. [\"jsonl:-\"])".into(),
+                );
             }
             for (i, o) in outs.iter().enumerate() {
-                crate::sink::check_spec(o).map_err(|e| format!("outputs[{i}]: {e}"))?;
+                crate::sink::check_spec(o).map_err(|e| format!("output.targets[{i}]: {e}"))?;
             }
         }
         self.detector_params(DetectorParams::default())

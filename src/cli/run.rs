@@ -197,7 +197,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let specs: Vec<String> = if !args.outputs.is_empty() {
         args.outputs.clone()
     } else {
-        cfg.outputs
+        cfg.output
+            .targets
             .clone()
             .unwrap_or_else(|| vec!["jsonl:-".into()])
     };

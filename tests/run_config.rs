@@ -1,0 +1,139 @@
+//! `markerloc run`'s configuration: the shipped example parses, errors name file, key, reason.
+
+use markerloc::config::Config;
+use markerloc::detect::DetectorParams;
+use std::path::Path;
+
+fn example() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("board/markerloc.toml")
+}
+
+#[test]
+fn shipped_example_parses_with_every_section() {
+    let c = Config::load(&example()).unwrap();
+    assert_eq!(c.markers.dictionary.as_deref(), Some("DICT_4X4_50"));
+    assert_eq!(c.markers.length, Some(0.15));
+    assert_eq!(c.lengths(), vec![(7, 0.3)]);
+    assert_eq!(c.output.targets.as_ref().unwrap().len(), 2);
+    let m = c.robot.camera_to_robot.unwrap();
+    assert_eq!((m.x, m.z, m.pitch), (0.12, 0.25, 15.0));
+    assert_eq!(c.source.spec.as_deref(), Some("stdin:1280x720:yuv420"));
+    assert_eq!(c.source.synthetic.width, Some(640));
+    // The example spells out the detector defaults: parsing it must not change them.
+    assert_eq!(
+        c.detector_params(DetectorParams::default()).unwrap(),
+        DetectorParams::default()
+    );
+    assert_eq!(c.health.every_s, Some(5.0));
+}
+
+#[test]
+fn empty_config_is_the_default() {
+    assert_eq!(Config::from_toml_str("").unwrap(), Config::default());
+}
+
+#[test]
+fn unknown_key_is_named_with_its_line() {
+    let e = Config::from_toml_str("[markers]\ndictionary = \"DICT_4X4_50\"\nlenght = 0.1\n")
+        .unwrap_err();
+    assert!(e.contains("lenght"), "{e}");
+    assert!(e.contains("line 3"), "{e}");
+    let e = Config::from_toml_str("[camrea]\ncalibration = \"x\"\n").unwrap_err();
+    assert!(e.contains("camrea"), "{e}");
+}
+
+#[test]
+fn bad_values_name_the_key_and_reason() {
+    let cases = [
+        ("[markers]\nlength = -0.1\n", "markers.length", "positive"),
+        (
+            "[markers]\nlengths = { \"x\" = 0.2 }\n",
+            "markers.lengths.x",
+            "marker id",
+        ),
+        (
+            "[source]\nspec = \"v4l2:/dev/video0\"\n",
+            "source.spec",
+            "not implemented",
+        ),
+        (
+            "[source]\nspec = \"stdin:640x480:rgb\"\n",
+            "source.spec",
+            "rgb",
+        ),
+        (
+            "[output]\ntargets = [\"jsonl:-\", \"udp:host\"]\n",
+            "output.targets[1]",
+            "HOST:PORT",
+        ),
+        ("[output]\ntargets = []\n", "output.targets", "empty"),
+        ("[detector]\nthreads = 0\n", "detector", "threads"),
+        (
+            "[detector]\ncorner_refinement = \"subpix\"\n",
+            "corner_refinement",
+            "subpix",
+        ),
+        ("[robot]\nplane = \"floor\"\n", "robot.plane", "floor"),
+        (
+            "[pose]\nambiguity_threshold = 2.0\n",
+            "pose.ambiguity_threshold",
+            "0..1",
+        ),
+        (
+            "[source.synthetic]\nwidth = 10\n",
+            "source.synthetic.width",
+            "outside",
+        ),
+    ];
+    for (text, key, reason) in cases {
+        let e = Config::from_toml_str(text).unwrap_err();
+        assert!(e.contains(key) && e.contains(reason), "{text:?}: {e}");
+    }
+    // Wrong type: toml reports the key and where.
+    let e = Config::from_toml_str("[markers]\nlength = \"big\"\n").unwrap_err();
+    assert!(e.contains("length") && e.contains("line 2"), "{e}");
+}
+
+#[test]
+fn load_errors_name_the_file() {
+    let dir = std::env::temp_dir().join(format!("markerloc-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("bad.toml");
+    std::fs::write(&p, "[health]\nevery_s = -1\n").unwrap();
+    let e = format!("{:#}", Config::load(&p).unwrap_err());
+    assert!(
+        e.contains("bad.toml") && e.contains("health.every_s"),
+        "{e}"
+    );
+    std::fs::write(&p, "[markers]\nmap = \"maps/m.toml\"\n").unwrap();
+    let c = Config::load(&p).unwrap();
+    assert_eq!(
+        c.markers.map.unwrap(),
+        dir.join("maps/m.toml"),
+        "relative to the file"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(
+        format!("{:#}", Config::load(&dir.join("none.toml")).unwrap_err()).contains("none.toml")
+    );
+}
+
+#[test]
+fn cli_reports_config_errors_with_the_key() {
+    let dir = std::env::temp_dir().join(format!("markerloc-cfgcli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("c.toml");
+    std::fs::write(&p, "[source]\nframes = 0\n").unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_markerloc"))
+        .args(["run", "--config"])
+        .arg(&p)
+        .output()
+        .unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("c.toml") && err.contains("source.frames"),
+        "{err}"
+    );
+}
