@@ -271,7 +271,7 @@ impl Samples {
 
     pub fn push(&mut self, x: u32) {
         self.seen += 1;
-        if self.seen % self.every != 0 {
+        if !self.seen.is_multiple_of(self.every) {
             return;
         }
         if self.v.len() == self.v.capacity() {
