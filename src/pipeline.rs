@@ -406,7 +406,7 @@ pub fn run(
     let mut last_health = Instant::now();
     let (mut health_frames, mut health_dropped) = (0u64, 0u64);
     let mut last_fix_us: Option<u64> = None;
-    while let Some(frame) = mailbox.take() {
+    while let Some(frame) = mailbox.take_or_stop(&stop) {
         if stop.load(Ordering::Relaxed) {
             break;
         }
@@ -469,9 +469,20 @@ pub fn run(
     }
     mailbox.close();
     stats.elapsed = started.elapsed();
-    let result = producer
-        .join()
-        .map_err(|_| anyhow::anyhow!("source thread panicked"))?;
+    // A source blocked in a read (stdin with a silent writer) cannot be interrupted; give it
+    // a moment, then stop without it rather than hang the shutdown.
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while !producer.is_finished() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let result = if producer.is_finished() {
+        producer
+            .join()
+            .map_err(|_| anyhow::anyhow!("source thread panicked"))?
+    } else {
+        eprintln!("markerloc: the source did not stop within 2 s (blocked in a read); leaving it");
+        Ok(())
+    };
     for s in sinks.iter_mut() {
         s.flush();
     }

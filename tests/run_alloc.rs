@@ -95,7 +95,11 @@ fn steady_state_stages_do_not_allocate() {
         assert!(n > 0);
         udp.send(&fix);
     }
-    assert_eq!(allocs() - before, 0, "mailbox + encoders + UDP send allocate nothing");
+    assert_eq!(
+        allocs() - before,
+        0,
+        "mailbox + encoders + UDP send allocate nothing"
+    );
 
     let before = allocs();
     for _ in 0..5 {

@@ -138,6 +138,26 @@ impl Mailbox {
         }
     }
 
+    /// [`Self::take`], but gives up (None) when `stop` becomes true: it is polled every
+    /// 50 ms, so a signal handler that only sets a flag still ends a wait on a silent source.
+    pub fn take_or_stop(&self, stop: &std::sync::atomic::AtomicBool) -> Option<Frame> {
+        let mut s = self.lock();
+        loop {
+            if let Some(f) = s.frame.take() {
+                self.cv.notify_all();
+                return Some(f);
+            }
+            if s.closed || stop.load(std::sync::atomic::Ordering::Relaxed) {
+                return None;
+            }
+            s = self
+                .cv
+                .wait_timeout(s, std::time::Duration::from_millis(50))
+                .map(|(g, _)| g)
+                .unwrap_or_else(|p| p.into_inner().0);
+        }
+    }
+
     /// Give a processed frame's buffer back for reuse.
     pub fn recycle(&self, frame: Frame) {
         let mut s = self.lock();
