@@ -4,12 +4,16 @@
 //! One frame flows top to bottom: image → `detect` → pose → localisation → sinks.
 
 pub mod calib;
+pub mod config;
 pub mod detect;
 pub mod dictionary;
 pub mod geometry;
 pub mod image;
 pub mod locate;
 pub mod map;
+pub mod pipeline;
 pub mod pose;
 pub mod render;
+pub mod sink;
+pub mod source;
 pub mod synth;

@@ -42,6 +42,8 @@ enum Command {
     Synth(Box<cli::synth::Args>),
     /// Calibrate a camera from photos of a ChArUco board or a chessboard (OpenCV YAML + JSON).
     Calibrate(Box<cli::calibrate::Args>),
+    /// The on-robot job: frames → markers → robot pose → JSON lines / UDP (embedded default: synthetic).
+    Run(Box<cli::run::Args>),
 }
 
 fn main() -> std::process::ExitCode {
@@ -60,6 +62,7 @@ fn main() -> std::process::ExitCode {
         Command::Dictionary(a) => cli::dictionary::run(a),
         Command::Synth(args) => cli::synth::run(*args),
         Command::Calibrate(args) => cli::calibrate::run(*args),
+        Command::Run(args) => cli::run::run(*args),
     };
     match result {
         Ok(code) => code,

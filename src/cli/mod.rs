@@ -11,5 +11,6 @@ pub mod dictionary;
 pub mod locate;
 pub mod marker;
 pub mod pose;
+pub mod run;
 pub mod sheet;
 pub mod synth;
