@@ -14,6 +14,7 @@ pub mod map;
 pub mod pipeline;
 pub mod pose;
 pub mod render;
+pub mod rng;
 pub mod sink;
 pub mod source;
 pub mod synth;

@@ -24,32 +24,7 @@ pub struct GenerateOptions {
     pub name: String,
 }
 
-/// splitmix64 (Steele, Lea, Flood 2014): tiny, fast, and identical everywhere.
-#[derive(Clone, Debug)]
-pub struct SplitMix64(u64);
-
-impl SplitMix64 {
-    pub fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in 0..n (n > 0), by rejection so there is no modulo bias.
-    pub fn below(&mut self, n: u64) -> u64 {
-        let zone = u64::MAX - (u64::MAX % n);
-        loop {
-            let v = self.next_u64();
-            if v < zone {
-                return v % n;
-            }
-        }
-    }
-}
+pub use crate::rng::SplitMix64;
 
 /// Minimum distance of `code` to its own three non-trivial rotations.
 pub fn self_distance(code: u64, n: usize) -> u32 {
@@ -173,13 +148,13 @@ fn improve(chosen: &mut [[u64; 4]], n: usize, mask: u64, iterations: usize, rng:
         let min = *scores.iter().min().unwrap_or(&0);
         // Among codes at the minimum, pick one at random so the search does not stall on one.
         let worst: Vec<usize> = (0..scores.len()).filter(|&i| scores[i] == min).collect();
-        let i = worst[rng.below(worst.len() as u64) as usize];
-        let cand = if rng.below(2) == 0 {
+        let i = worst[rng.below_unbiased(worst.len() as u64) as usize];
+        let cand = if rng.below_unbiased(2) == 0 {
             rng.next_u64() & mask
         } else {
             let mut c = chosen[i][0];
-            for _ in 0..=rng.below(3) {
-                c ^= 1u64 << rng.below(bits as u64);
+            for _ in 0..=rng.below_unbiased(3) {
+                c ^= 1u64 << rng.below_unbiased(bits as u64);
             }
             c
         };
@@ -197,14 +172,6 @@ fn improve(chosen: &mut [[u64; 4]], n: usize, mask: u64, iterations: usize, rng:
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn splitmix_matches_reference_values() {
-        // First outputs of splitmix64 seeded with 0 (from the reference C implementation).
-        let mut r = SplitMix64::new(0);
-        assert_eq!(r.next_u64(), 0xE220_A839_7B1D_CDAF);
-        assert_eq!(r.next_u64(), 0x6E78_9E6A_A1B9_65F4);
-    }
 
     #[test]
     fn self_distance_of_symmetric_code_is_zero() {

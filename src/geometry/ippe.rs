@@ -5,7 +5,7 @@
 //! is right is decided by reprojection error by the caller ([`crate::pose`]).
 
 use super::se3::Pose;
-use nalgebra::{Matrix2, Matrix3, Rotation3, SMatrix, SVector, Vector3};
+use nalgebra::{Matrix2, Matrix3, Rotation3, Vector3};
 
 /// One IPPE solution with its reprojection error in normalized image coordinates
 /// (sum of squared distances over the four corners).
@@ -32,26 +32,7 @@ pub fn square_object_points(length: f64) -> [Vector3<f64>; 4] {
 /// (−1, 1), (1, 1), (1, −1), (−1, −1) to `img`. Exact 4-point DLT; None when degenerate.
 fn unit_square_homography(img: &[[f64; 2]; 4]) -> Option<Matrix3<f64>> {
     const SQ: [[f64; 2]; 4] = [[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]];
-    let mut a = SMatrix::<f64, 8, 8>::zeros();
-    let mut b = SVector::<f64, 8>::zeros();
-    for i in 0..4 {
-        let [x, y] = SQ[i];
-        let [u, v] = img[i];
-        let r = 2 * i;
-        a.row_mut(r)
-            .copy_from_slice(&[x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y]);
-        a.row_mut(r + 1)
-            .copy_from_slice(&[0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y]);
-        b[r] = u;
-        b[r + 1] = v;
-    }
-    let h = a.lu().solve(&b)?;
-    if h.iter().any(|v| !v.is_finite()) {
-        return None;
-    }
-    Some(Matrix3::new(
-        h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0,
-    ))
+    crate::geometry::homography::homography_4pt(&SQ, img)
 }
 
 /// Both IPPE poses of a square of side `length` whose corners (marker order) are at the given

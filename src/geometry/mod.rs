@@ -3,6 +3,7 @@
 
 pub mod camera;
 pub mod camera_file;
+pub mod homography;
 pub mod ippe;
 pub mod lm;
 pub mod se3;
