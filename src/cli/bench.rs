@@ -19,7 +19,7 @@ pub enum Bench {
     /// Time marker detection per image: one warm-up, then --iters timed runs.
     ///
     /// Prints per image {"image", "width", "height", "markers", "median_ms", "min_ms",
-    /// "median_cpu_ms"} (the last is the thread's CPU time, which a busy machine does not
+    /// "median_cpu_ms", "stage_median_ms"} (the CPU figure is the thread's CPU time, which a busy machine does not
     /// inflate) and a final summary line. Compare with OpenCV on the same images with
     /// `python3 scripts/bench_vs_opencv.py --dict D IMAGES…` (same run, ratio reported).
     Detect(BenchDetectArgs),
@@ -87,6 +87,7 @@ pub fn run(b: Bench) -> anyhow::Result<ExitCode> {
         let n = detector.detect(view).len(); // warm-up: buffers sized for this frame
         let mut times = Vec::with_capacity(iters);
         let mut cpu = Vec::with_capacity(iters);
+        let mut stages: [Vec<f64>; 5] = Default::default();
         for _ in 0..iters {
             let c = thread_cpu_ms();
             let t = Instant::now();
@@ -94,7 +95,17 @@ pub fn run(b: Bench) -> anyhow::Result<ExitCode> {
             times.push(t.elapsed().as_secs_f64() * 1e3);
             cpu.push(thread_cpu_ms() - c);
             std::hint::black_box(found);
+            let st = detector.timings();
+            let parts = [st.threshold, st.contours, st.quads, st.decode, st.refine];
+            for (v, d) in stages.iter_mut().zip(parts) {
+                v.push(d.as_secs_f64() * 1e3);
+            }
         }
+        let stage_ms = |v: &mut Vec<f64>| {
+            v.sort_by(|a, b| a.total_cmp(b));
+            round3(v[v.len() / 2])
+        };
+        let [s_thr, s_cont, s_quad, s_dec, s_ref] = &mut stages;
         times.sort_by(|a, b| a.total_cmp(b));
         cpu.sort_by(|a, b| a.total_cmp(b));
         let median = times[times.len() / 2];
@@ -103,7 +114,10 @@ pub fn run(b: Bench) -> anyhow::Result<ExitCode> {
             "{}",
             serde_json::json!({"image": path.display().to_string(), "width": img.width(), "height": img.height(),
                                "markers": n, "median_ms": round3(median), "min_ms": round3(times[0]),
-                               "median_cpu_ms": round3(cpu[cpu.len() / 2])})
+                               "median_cpu_ms": round3(cpu[cpu.len() / 2]),
+                               "stage_median_ms": {"threshold": stage_ms(s_thr), "contours": stage_ms(s_cont),
+                                                   "quads": stage_ms(s_quad), "decode": stage_ms(s_dec),
+                                                   "refine": stage_ms(s_ref)}})
         );
     }
     if !medians.is_empty() {
