@@ -77,6 +77,7 @@ pub fn run(b: Bench) -> anyhow::Result<ExitCode> {
     let mut detector = build_detector(&args.detector)?;
     let iters = args.iters.max(1);
     let mut medians = Vec::new();
+    let mut cpu_medians = Vec::new();
     let mut failed = false;
     for path in &args.images {
         let Some(img) = load_or_report(path) else {
@@ -110,6 +111,7 @@ pub fn run(b: Bench) -> anyhow::Result<ExitCode> {
         cpu.sort_by(|a, b| a.total_cmp(b));
         let median = times[times.len() / 2];
         medians.push(median);
+        cpu_medians.push(cpu[cpu.len() / 2]);
         println!(
             "{}",
             serde_json::json!({"image": path.display().to_string(), "width": img.width(), "height": img.height(),
@@ -117,15 +119,18 @@ pub fn run(b: Bench) -> anyhow::Result<ExitCode> {
                                "median_cpu_ms": round3(cpu[cpu.len() / 2]),
                                "stage_median_ms": {"threshold": stage_ms(s_thr), "contours": stage_ms(s_cont),
                                                    "quads": stage_ms(s_quad), "decode": stage_ms(s_dec),
-                                                   "refine": stage_ms(s_ref)}})
+                                                   "refine": stage_ms(s_ref)},
+                               "candidates": detector.timings().candidates})
         );
     }
     if !medians.is_empty() {
         medians.sort_by(|a, b| a.total_cmp(b));
+        cpu_medians.sort_by(|a, b| a.total_cmp(b));
         eprintln!(
-            "bench detect: {} images, median of medians {:.3} ms, threads {}",
+            "bench detect: {} images, median of medians {:.3} ms wall, {:.3} ms CPU, threads {}",
             medians.len(),
             medians[medians.len() / 2],
+            cpu_medians[cpu_medians.len() / 2],
             args.detector.threads
         );
     }

@@ -27,6 +27,14 @@ pub struct DetectorArgs {
     /// adaptiveThreshWinSizeMin/Max/Step); fewer windows are faster, more find more markers.
     #[arg(long, value_name = "MIN,MAX,STEP", value_parser = parse_windows)]
     pub thresh_windows: Option<(usize, usize, usize)>,
+    /// A pixel is a candidate border pixel when it is at least this much darker than the mean of
+    /// its window (OpenCV's adaptiveThreshConstant, default 7); higher ignores faint texture.
+    #[arg(long, value_name = "GREY")]
+    pub thresh_constant: Option<f64>,
+    /// Threshold windows at least this wide (px) search on the half-resolution frame (faster;
+    /// too small a value loses small markers).
+    #[arg(long, value_name = "PX")]
+    pub half_resolution_min_window: Option<usize>,
     /// Skip subpixel corner refinement (faster, less accurate).
     #[arg(long)]
     pub no_refine: bool,
@@ -51,6 +59,12 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
         p.adaptive_thresh_win_size_min = lo;
         p.adaptive_thresh_win_size_max = hi;
         p.adaptive_thresh_win_size_step = step;
+    }
+    if let Some(c) = a.thresh_constant {
+        p.adaptive_thresh_constant = c;
+    }
+    if let Some(v) = a.half_resolution_min_window {
+        p.half_resolution_min_window = v;
     }
     if a.no_refine {
         p.corner_refinement = markerloc::detect::CornerRefinement::None;

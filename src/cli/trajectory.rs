@@ -254,6 +254,8 @@ fn marker_pose(args: &Args) -> anyhow::Result<MarkerView> {
         inverted: false,
         error_correction_rate: None,
         thresh_windows: None,
+        half_resolution_min_window: None,
+        thresh_constant: None,
         no_refine: false,
     };
     let he = read_handeye(&he_path)?;

@@ -31,6 +31,8 @@ struct Run {
 pub struct Components {
     runs: Vec<Run>,
     parent: Vec<u32>,
+    /// Scratch: run starts and ends of one row.
+    edges: Vec<u32>,
     /// Per root run: min x, max x (inclusive), max y of its component (min y is the root's row).
     bbox: Vec<[u32; 3]>,
 }
@@ -105,11 +107,13 @@ impl Components {
     fn label(&mut self, data: &[u8], w: usize, h: usize, stride: usize) {
         self.runs.clear();
         self.parent.clear();
+        self.edges.clear();
+        self.edges.resize(w + 2, 0);
         let mut prev = 0..0;
         for y in 1..=h {
             let row = &data[y * stride..y * stride + w + 2];
             let start = self.runs.len();
-            push_runs(row, y as u32, &mut self.runs);
+            push_runs(row, y as u32, &mut self.edges, &mut self.runs);
             let cur = start..self.runs.len();
             self.parent.extend(cur.clone().map(|i| i as u32));
             // Two pointers over the previous row's runs and this row's.
@@ -119,10 +123,9 @@ impl Components {
                 // 8-connected: the runs overlap once widened by one pixel.
                 if ra.x0 <= rb.x1 && rb.x0 <= ra.x1 {
                     if self.parent[b] as usize == b {
-                        // First contact of run b: it joins a's component (whose root is
-                        // earlier than b, so b stays a non-root).
-                        let r = find(&mut self.parent, a);
-                        self.parent[b] = r as u32;
+                        // First contact of run b: it joins a's component. Pointing at `a`
+                        // (earlier than b) is enough; the pass below resolves chains.
+                        self.parent[b] = a as u32;
                     } else {
                         union(&mut self.parent, a, b);
                     }
@@ -134,10 +137,13 @@ impl Components {
             }
             prev = cur;
         }
+        // Every parent is an earlier run, so one forward pass turns each into its root (the
+        // parent's parent is already a root when it is reached), and grows the roots' boxes.
         self.bbox.clear();
         self.bbox.resize(self.runs.len(), [0; 3]);
         for i in 0..self.runs.len() {
-            let r = find(&mut self.parent, i);
+            let r = self.parent[self.parent[i] as usize] as usize;
+            self.parent[i] = r as u32;
             let run = self.runs[i];
             if r == i {
                 self.bbox[i] = [run.x0, run.x1 - 1, run.y];
@@ -153,42 +159,53 @@ impl Components {
 }
 
 /// Append the runs of non-zero bytes of one padded row (its first and last byte are the zero
-/// frame). Eight bytes at a time are packed into eight bits (one multiply), and only the bit
-/// transitions are visited: the work is per run, not per pixel, without a branch per byte.
-fn push_runs(row: &[u8], y: u32, runs: &mut Vec<Run>) {
+/// frame). 64 bytes at a time are packed into a 64-bit mask (eight bytes per multiply) and
+/// only the bit transitions are visited: the work is per run, not per pixel, and there is no
+/// data-dependent branch per byte. `edges` is scratch of at least `row.len()` entries.
+fn push_runs(row: &[u8], y: u32, edges: &mut [u32], runs: &mut Vec<Run>) {
     const LOW: u64 = 0x0101_0101_0101_0101;
     // Byte k (0 or 1) of a little-endian word lands on bit 56 + k; no two products overlap.
     const PACK: u64 = 0x0102_0408_1020_4080;
-    let mut inside = false;
-    let mut start = 0u32;
-    let mut edge = |x: usize, inside: &mut bool| {
-        if *inside {
-            runs.push(Run {
-                x0: start,
-                x1: x as u32,
-                y,
-            });
-        } else {
-            start = x as u32;
-        }
-        *inside = !*inside;
-    };
-    let chunks = row.chunks_exact(8);
-    let tail = chunks.remainder();
-    for (ci, c) in chunks.enumerate() {
+    // Values above 1 (border marks) count as dark: bit 1 is folded into bit 0.
+    let pack8 = |c: &[u8]| {
         let v = u64::from_le_bytes(c.try_into().unwrap_or([0; 8]));
-        let bits = (((v | v >> 1) & LOW).wrapping_mul(PACK) >> 56) as u32;
-        let mut t = (bits ^ (bits << 1 | inside as u32)) & 0xff;
+        (((v | v >> 1) & LOW).wrapping_mul(PACK)) >> 56
+    };
+    let mut n = 0usize;
+    let mut carry = 0u64;
+    let mut emit = |m: u64, base: usize, n: &mut usize| {
+        // A set bit where the pixel differs from its left neighbour: a run starts or ends.
+        let mut t = m ^ (m << 1 | carry);
+        carry = m >> 63;
         while t != 0 {
-            edge(ci * 8 + t.trailing_zeros() as usize, &mut inside);
+            if let Some(e) = edges.get_mut(*n) {
+                *e = (base + t.trailing_zeros() as usize) as u32;
+            }
+            *n += 1;
             t &= t - 1;
         }
-    }
-    let base = row.len() - tail.len();
-    for (k, &b) in tail.iter().enumerate() {
-        if (b != 0) != inside {
-            edge(base + k, &mut inside);
+    };
+    let blocks = row.chunks_exact(64);
+    let tail = blocks.remainder();
+    for (bi, b) in blocks.enumerate() {
+        let mut m = 0u64;
+        for (k, c) in b.chunks_exact(8).enumerate() {
+            m |= pack8(c) << (8 * k);
         }
+        emit(m, bi * 64, &mut n);
+    }
+    let mut m = 0u64;
+    for (k, &v) in tail.iter().enumerate() {
+        m |= ((v != 0) as u64) << k;
+    }
+    emit(m, row.len() - tail.len(), &mut n);
+    // The row ends light (the frame), so the edges pair up as start, end.
+    for p in edges[..n.min(edges.len())].chunks_exact(2) {
+        runs.push(Run {
+            x0: p[0],
+            x1: p[1],
+            y,
+        });
     }
 }
 
@@ -226,7 +243,7 @@ mod tests {
     #[test]
     fn runs_equal_a_byte_by_byte_scan() {
         let mut seed = 5;
-        for n in [2usize, 3, 9, 16, 17, 40, 67] {
+        for n in [2usize, 3, 9, 16, 17, 40, 63, 64, 65, 67, 128, 130, 200] {
             for density in [1u64, 3, 5, 8] {
                 let mut row: Vec<u8> = (0..n)
                     .map(|_| (lcg(&mut seed) % 10 < density) as u8)
@@ -250,7 +267,7 @@ mod tests {
                     x += 1;
                 }
                 let mut got = vec![];
-                push_runs(&row, 7, &mut got);
+                push_runs(&row, 7, &mut vec![0; n], &mut got);
                 assert_eq!(got, want, "{row:?}");
             }
         }
