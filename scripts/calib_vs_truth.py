@@ -9,6 +9,9 @@ calibrateCamera) on the same images and prints, for each, one JSON line with:
   fx_err_pct, fy_err_pct, cx_err_px, cy_err_px, dist_rms_px, rms, views
 dist_rms_px: RMS over a 16-px grid of the image of |D_true(u) - D_est(u)|, where
 D(u) = K·undistort(u) - u is the pixel displacement the lens model undoes at pixel u.
+dist_rms_covered_px: the same RMS over only the grid points inside the convex hull of all true
+board corners of all views (where the views constrain the lens); the rest of the image is
+extrapolation, which on strongly distorted lenses dominates dist_rms_px.
 """
 import argparse, json, os, subprocess, sys, tempfile
 import cv2
@@ -31,12 +34,16 @@ def score(truth, est):
     w, h = truth["width"], truth["height"]
     g = np.stack(np.meshgrid(np.arange(0, w, 16), np.arange(0, h, 16)), -1).reshape(-1, 2).astype(float)
     diff = displacement(Kt, c["dist"], g) - displacement(Ke, est["dist_coeffs"], g)
+    pts = np.array([p for v in truth["views"] for p in v["corners"] if p is not None], np.float32)
+    hull = cv2.convexHull(pts)
+    inside = np.array([cv2.pointPolygonTest(hull, (float(x), float(y)), False) >= 0 for x, y in g])
     return {
         "fx_err_pct": 100 * abs(Ke[0, 0] - c["fx"]) / c["fx"],
         "fy_err_pct": 100 * abs(Ke[1, 1] - c["fy"]) / c["fy"],
         "cx_err_px": abs(Ke[0, 2] - c["cx"]),
         "cy_err_px": abs(Ke[1, 2] - c["cy"]),
         "dist_rms_px": float(np.sqrt((diff ** 2).sum(1).mean())),
+        "dist_rms_covered_px": float(np.sqrt((diff[inside] ** 2).sum(1).mean())),
         "rms": est["rms"],
         "views": len(est["images_used"]),
     }

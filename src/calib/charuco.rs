@@ -47,6 +47,8 @@ pub struct CharucoDetector {
     nearest: Vec<Vec<(usize, usize)>>,
     /// Corners kept only when at least this many neighbouring markers were detected.
     pub min_markers: usize,
+    /// Stop rule of the subpixel refinement of each corner.
+    pub subpix: SubpixCriteria,
 }
 
 impl CharucoDetector {
@@ -59,6 +61,10 @@ impl CharucoDetector {
             detector,
             nearest,
             min_markers: 2,
+            subpix: SubpixCriteria {
+                max_iter: 30,
+                eps: 0.1,
+            },
         })
     }
 
@@ -93,10 +99,7 @@ impl CharucoDetector {
             markers,
             ..Default::default()
         };
-        let crit = SubpixCriteria {
-            max_iter: 30,
-            eps: 0.1,
-        };
+        let crit = self.subpix;
         for (k, near) in self.nearest.iter().enumerate() {
             let mut sum = [0f64; 2];
             let mut count = 0usize;

@@ -11,6 +11,13 @@
 //! saddles around the board cannot be taken in. (4) `cornerSubPix` with a window bounded by the
 //! spacing. The order is fixed so that columns run along the row direction with the board's
 //! handedness preserved (object x × y points into the image), first corner nearest the top left.
+//!
+//! Only X-junctions (dark, bright, dark, bright around the point) enter the lattice: the outer
+//! corners of the border squares against the paper are L-junctions whose saddle response is a
+//! quarter of an inner corner's, strong enough to pass the response floor, and a lattice that
+//! took them in could lose a true row at the far (weaker, foreshortened) end and still be
+//! complete — every correspondence of that view shifted by one square. Growth visits the
+//! nodes in a fixed order, so the same image always gives the same corners.
 
 use super::subpix::{corner_subpix, SubpixCriteria};
 use crate::image::ImageView;
@@ -24,7 +31,16 @@ pub fn find_chessboard(img: &ImageView, cols: usize, rows: usize) -> Option<Vec<
     let cands = saddle_candidates(img, cols * rows);
     let mut order: Vec<usize> = (0..cands.len()).collect();
     order.sort_by(|&a, &b| cands[b].2.total_cmp(&cands[a].2));
+    // Every complete lattice the seeds lead to; the largest is the board. A background can
+    // hold a small printed checker of the same size (a sticker, a patterned object), and its
+    // high-contrast small squares give the strongest saddles, so the first success is not
+    // necessarily the calibration target.
+    let mut found: Vec<Vec<[f32; 2]>> = Vec::new();
     for &seed in order.iter().take(200) {
+        let sp = [cands[seed].0, cands[seed].1];
+        if found.iter().any(|g| g.contains(&sp)) {
+            continue;
+        }
         // Board corners have similar contrast; weak saddles (mid-edge blips, texture) are
         // left out relative to the seed, so they cannot be taken into the lattice.
         let floor = 0.2 * cands[seed].2;
@@ -34,21 +50,35 @@ pub fn find_chessboard(img: &ImageView, cols: usize, rows: usize) -> Option<Vec<
         let Some(s) = keep.iter().position(|&i| i == seed) else {
             continue;
         };
-        if let Some(grid) = grow(&pts, &resp, s, cols, rows) {
-            let spacing = min_spacing(&grid, cols, rows);
-            let half = ((0.4 * spacing) as usize).clamp(2, 11);
-            let crit = SubpixCriteria {
-                max_iter: 30,
-                eps: 0.001,
-            };
-            return Some(
-                grid.iter()
-                    .map(|&p| corner_subpix(img, p, half, crit))
-                    .collect(),
-            );
+        if let Some(grid) = grow(img, &pts, &resp, s, cols, rows) {
+            found.push(grid);
         }
     }
-    None
+    let grid = found
+        .into_iter()
+        .max_by(|a, b| quad_area(a, cols, rows).total_cmp(&quad_area(b, cols, rows)))?;
+    let spacing = min_spacing(&grid, cols, rows);
+    let half = ((0.4 * spacing) as usize).clamp(2, 11);
+    let crit = SubpixCriteria {
+        max_iter: 30,
+        eps: 0.001,
+    };
+    Some(
+        grid.iter()
+            .map(|&p| corner_subpix(img, p, half, crit))
+            .collect(),
+    )
+}
+
+/// Area of the quadrilateral of a lattice's four outer corners (pixels²).
+fn quad_area(g: &[[f32; 2]], cols: usize, rows: usize) -> f32 {
+    let q = [g[0], g[cols - 1], g[cols * rows - 1], g[(rows - 1) * cols]];
+    let mut a = 0.0;
+    for i in 0..4 {
+        let (p, r) = (q[i], q[(i + 1) % 4]);
+        a += p[0] * r[1] - p[1] * r[0];
+    }
+    0.5 * f32::abs(a)
 }
 
 fn min_spacing(g: &[[f32; 2]], cols: usize, rows: usize) -> f32 {
@@ -157,8 +187,42 @@ fn dist2(a: [f32; 2], b: [f32; 2]) -> f32 {
     (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
 }
 
+/// Whether the image on a circle of radius `r` around `p` alternates dark, bright, dark,
+/// bright — an X-junction of a chessboard, not an L-junction (one or three dark quadrants), an
+/// edge or a blob. Samples in the grey band around the mid level keep the previous state, so
+/// noise at a boundary cannot add transitions.
+pub fn is_x_junction(img: &ImageView, p: [f32; 2], r: f32) -> bool {
+    const N: usize = 32;
+    let v: Vec<f32> = (0..N)
+        .map(|k| {
+            let a = k as f32 * std::f32::consts::TAU / N as f32;
+            img.sample_bilinear(p[0] + r * a.cos(), p[1] + r * a.sin())
+        })
+        .collect();
+    let lo = v.iter().cloned().fold(f32::INFINITY, f32::min);
+    let hi = v.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+    if hi - lo <= 8.0 {
+        return false;
+    }
+    let (mid, band) = (0.5 * (lo + hi), 0.15 * (hi - lo));
+    let states: Vec<bool> = v
+        .iter()
+        .filter(|&&x| (x - mid).abs() > band)
+        .map(|&x| x > mid)
+        .collect();
+    let n = states.len();
+    n > 0 && (0..n).filter(|&k| states[k] != states[(k + 1) % n]).count() == 4
+}
+
+/// Ring radius for the X-junction test of a node whose lattice step is `len` pixels: inside
+/// the squares around it, clear of the blur at the junction.
+fn ring_radius(len: f32) -> f32 {
+    (0.3 * len).clamp(2.0, 10.0)
+}
+
 /// Grow a lattice from `seed`; `Some(corners row by row)` when it is exactly cols×rows.
 fn grow(
+    img: &ImageView,
     pts: &[[f32; 2]],
     resp: &[f32],
     seed: usize,
@@ -178,6 +242,11 @@ fn grow(
         let cos = (d[0] * da[0] + d[1] * da[1]) / (l * la);
         cos.abs() < 0.85 && l < 2.0 * la
     })?;
+    let lb = dist2(pts[b], p0).sqrt();
+    let r0 = ring_radius(la.min(lb));
+    if ![seed, a, b].iter().all(|&i| is_x_junction(img, pts[i], r0)) {
+        return None;
+    }
     let mut grid: HashMap<(i32, i32), usize> = HashMap::new();
     let mut used = vec![false; pts.len()];
     for (k, i) in [((0, 0), seed), ((1, 0), a), ((0, 1), b)] {
@@ -192,7 +261,8 @@ fn grow(
     let mut changed = true;
     while changed {
         changed = false;
-        let keys: Vec<(i32, i32)> = grid.keys().copied().collect();
+        let mut keys: Vec<(i32, i32)> = grid.keys().copied().collect();
+        keys.sort_unstable();
         let mut extent_now = extent(&grid);
         for (i, j) in keys {
             for (di, dj) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
@@ -213,12 +283,14 @@ fn grow(
                 };
                 let Some(step) = step else { continue };
                 let pred = [p[0] + step[0], p[1] + step[1]];
-                let tol2 = 0.35f32.powi(2) * (step[0] * step[0] + step[1] * step[1]);
+                let len2 = step[0] * step[0] + step[1] * step[1];
+                let tol2 = 0.35f32.powi(2) * len2;
                 let best = (0..pts.len())
                     .filter(|&k| !used[k])
                     .map(|k| (k, dist2(pts[k], pred)))
                     .filter(|&(_, d)| d < tol2)
-                    .min_by(|x, y| x.1.total_cmp(&y.1));
+                    .min_by(|x, y| x.1.total_cmp(&y.1))
+                    .filter(|&(k, _)| is_x_junction(img, pts[k], ring_radius(len2.sqrt())));
                 if let Some((k, _)) = best {
                     grid.insert(t, k);
                     used[k] = true;
@@ -308,4 +380,41 @@ fn extent(g: &HashMap<(i32, i32), usize>) -> ((i32, i32), (i32, i32)) {
         ma = (ma.0.max(i), ma.1.max(j));
     }
     (mi, ma)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::GrayImage;
+
+    /// 40×40 image around a corner at (20, 20): `dark(qx, qy)` says which quadrants are black.
+    fn corner(dark: impl Fn(bool, bool) -> bool) -> GrayImage {
+        let mut img = GrayImage::new(40, 40);
+        for y in 0..40 {
+            for x in 0..40 {
+                img.set(x, y, if dark(x >= 20, y >= 20) { 30 } else { 220 });
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn x_junctions_pass_and_l_junctions_and_edges_do_not() {
+        let x = corner(|a, b| a == b);
+        let l = corner(|a, b| a && b);
+        let three = corner(|a, b| a || b);
+        let edge = corner(|a, _| a);
+        let p = [19.5, 19.5];
+        for r in [3.0, 6.0] {
+            assert!(is_x_junction(&x.view().unwrap(), p, r));
+            assert!(!is_x_junction(&l.view().unwrap(), p, r));
+            assert!(!is_x_junction(&three.view().unwrap(), p, r));
+            assert!(!is_x_junction(&edge.view().unwrap(), p, r));
+        }
+        assert!(!is_x_junction(
+            &GrayImage::new(40, 40).view().unwrap(),
+            p,
+            4.0
+        ));
+    }
 }
