@@ -202,12 +202,6 @@ fn apriltag_photos_find_at_least_the_tags_opencv_finds() {
             }
         }
     }
-    // Over the data set (one very oblique 28 px tag of the first photo is found by OpenCV only;
-    // we find six more on the second photo).
-    assert!(
-        total_ours >= total_cv,
-        "GT tags found: ours {total_ours} < OpenCV {total_cv}"
-    );
     // Over the data set: one very oblique 28 px tag of the first photo is found by OpenCV only,
     // while we find more of the small tags of the second photo.
     assert!(
