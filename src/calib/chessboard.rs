@@ -21,7 +21,9 @@
 
 use super::subpix::{corner_subpix, SubpixCriteria};
 use crate::image::ImageView;
-use std::collections::HashMap;
+mod index;
+
+use index::{Buckets, Cands, Lattice};
 
 /// Inner corners of a `cols`×`rows` chessboard, row by row, or `None` ("board not found").
 pub fn find_chessboard(img: &ImageView, cols: usize, rows: usize) -> Option<Vec<[f32; 2]>> {
@@ -36,21 +38,22 @@ pub fn find_chessboard(img: &ImageView, cols: usize, rows: usize) -> Option<Vec<
     // high-contrast small squares give the strongest saddles, so the first success is not
     // necessarily the calibration target.
     let mut found: Vec<Vec<[f32; 2]>> = Vec::new();
+    let pts: Vec<[f32; 2]> = cands.iter().map(|c| [c.0, c.1]).collect();
+    let resp: Vec<f32> = cands.iter().map(|c| c.2).collect();
+    let buckets = Buckets::new(&pts, img.width(), img.height());
     for &seed in order.iter().take(200) {
-        let sp = [cands[seed].0, cands[seed].1];
-        if found.iter().any(|g| g.contains(&sp)) {
+        if found.iter().any(|g| g.contains(&pts[seed])) {
             continue;
         }
         // Board corners have similar contrast; weak saddles (mid-edge blips, texture) are
         // left out relative to the seed, so they cannot be taken into the lattice.
-        let floor = 0.2 * cands[seed].2;
-        let keep: Vec<usize> = (0..cands.len()).filter(|&i| cands[i].2 >= floor).collect();
-        let pts: Vec<[f32; 2]> = keep.iter().map(|&i| [cands[i].0, cands[i].1]).collect();
-        let resp: Vec<f32> = keep.iter().map(|&i| cands[i].2).collect();
-        let Some(s) = keep.iter().position(|&i| i == seed) else {
-            continue;
+        let c = Cands {
+            pts: &pts,
+            resp: &resp,
+            floor: 0.2 * resp[seed],
+            buckets: &buckets,
         };
-        if let Some(grid) = grow(img, &pts, &resp, s, cols, rows) {
+        if let Some(grid) = grow(img, &c, seed, cols, rows) {
             found.push(grid);
         }
     }
@@ -109,15 +112,22 @@ fn gaussian_blur(img: &ImageView, sigma: f32) -> Vec<f32> {
     let s: f32 = k.iter().sum();
     let k: Vec<f32> = k.iter().map(|v| v / s).collect();
     let mut tmp = vec![0f32; w * h];
+    let ru = r as usize;
+    let mut rowf = vec![0f32; w + 2 * ru];
     for y in 0..h {
+        // The row padded by edge replication, so every output takes the same taps in the same
+        // order as the clamped form (bit-identical sums) without a clamp per tap.
         let row = img.row(y);
-        for x in 0..w {
-            let mut acc = 0.0;
-            for (i, kv) in k.iter().enumerate() {
-                let xx = (x as isize + i as isize - r).clamp(0, w as isize - 1) as usize;
-                acc += kv * row[xx] as f32;
+        for (xx, v) in rowf.iter_mut().enumerate() {
+            *v = row[xx.saturating_sub(ru).min(w - 1)] as f32;
+        }
+        // Tap by tap over the whole row (vectorises); each output still sums its taps in
+        // order starting from 0.0.
+        let dst = &mut tmp[y * w..y * w + w];
+        for (i, kv) in k.iter().enumerate() {
+            for (t, v) in dst.iter_mut().zip(&rowf[i..i + w]) {
+                *t += kv * v;
             }
-            tmp[y * w + x] = acc;
         }
     }
     let mut out = vec![0f32; w * h];
@@ -193,24 +203,29 @@ fn dist2(a: [f32; 2], b: [f32; 2]) -> f32 {
 /// noise at a boundary cannot add transitions.
 pub fn is_x_junction(img: &ImageView, p: [f32; 2], r: f32) -> bool {
     const N: usize = 32;
-    let v: Vec<f32> = (0..N)
-        .map(|k| {
+    static RING: std::sync::OnceLock<[[f32; 2]; N]> = std::sync::OnceLock::new();
+    let ring = RING.get_or_init(|| {
+        std::array::from_fn(|k| {
             let a = k as f32 * std::f32::consts::TAU / N as f32;
-            img.sample_bilinear(p[0] + r * a.cos(), p[1] + r * a.sin())
+            [a.cos(), a.sin()]
         })
-        .collect();
+    });
+    let mut v = [0f32; N];
+    for (s, cs) in v.iter_mut().zip(ring) {
+        *s = img.sample_bilinear(p[0] + r * cs[0], p[1] + r * cs[1]);
+    }
     let lo = v.iter().cloned().fold(f32::INFINITY, f32::min);
     let hi = v.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
     if hi - lo <= 8.0 {
         return false;
     }
     let (mid, band) = (0.5 * (lo + hi), 0.15 * (hi - lo));
-    let states: Vec<bool> = v
-        .iter()
-        .filter(|&&x| (x - mid).abs() > band)
-        .map(|&x| x > mid)
-        .collect();
-    let n = states.len();
+    let mut states = [false; N];
+    let mut n = 0;
+    for &x in v.iter().filter(|&&x| (x - mid).abs() > band) {
+        states[n] = x > mid;
+        n += 1;
+    }
     n > 0 && (0..n).filter(|&k| states[k] != states[(k + 1) % n]).count() == 4
 }
 
@@ -223,16 +238,25 @@ fn ring_radius(len: f32) -> f32 {
 /// Grow a lattice from `seed`; `Some(corners row by row)` when it is exactly cols×rows.
 fn grow(
     img: &ImageView,
-    pts: &[[f32; 2]],
-    resp: &[f32],
+    c: &Cands,
     seed: usize,
     cols: usize,
     rows: usize,
 ) -> Option<Vec<[f32; 2]>> {
+    let (pts, resp) = (c.pts, c.resp);
     let p0 = pts[seed];
-    let mut near: Vec<usize> = (0..pts.len()).filter(|&i| i != seed).collect();
-    near.sort_by(|&a, &b| dist2(pts[a], p0).total_cmp(&dist2(pts[b], p0)));
-    near.truncate(8);
+    // The 8 nearest eligible candidates, nearer first, equal distances by index.
+    let mut near: Vec<(f32, usize)> = (0..pts.len())
+        .filter(|&i| i != seed && resp[i] >= c.floor)
+        .map(|i| (dist2(pts[i], p0), i))
+        .collect();
+    let by = |x: &(f32, usize), y: &(f32, usize)| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1));
+    if near.len() > 8 {
+        near.select_nth_unstable_by(7, by);
+        near.truncate(8);
+    }
+    near.sort_unstable_by(by);
+    let near: Vec<usize> = near.into_iter().map(|(_, i)| i).collect();
     let a = *near.first()?;
     let da = [pts[a][0] - p0[0], pts[a][1] - p0[1]];
     let la = dist2(pts[a], p0).sqrt();
@@ -247,49 +271,47 @@ fn grow(
     if ![seed, a, b].iter().all(|&i| is_x_junction(img, pts[i], r0)) {
         return None;
     }
-    let mut grid: HashMap<(i32, i32), usize> = HashMap::new();
-    let mut used = vec![false; pts.len()];
-    for (k, i) in [((0, 0), seed), ((1, 0), a), ((0, 1), b)] {
-        grid.insert(k, i);
-        used[i] = true;
-    }
     // Growth may run past the board (outer L-junctions of the border squares, clutter saddles
     // beyond the paper); it is bounded to a window a little larger than the board (growth into
     // a node outside it is skipped, not fatal — failing there lost boards next to clutter) and
     // cut back to the best complete cols×rows window below.
     let maxside = cols.max(rows) as i32 + 3;
+    let mut grid = Lattice::new(maxside);
+    let mut used = vec![false; pts.len()];
+    for (k, i) in [((0, 0), seed), ((1, 0), a), ((0, 1), b)] {
+        grid.insert(k, i);
+        used[i] = true;
+    }
     let mut changed = true;
     while changed {
         changed = false;
-        let mut keys: Vec<(i32, i32)> = grid.keys().copied().collect();
-        keys.sort_unstable();
-        let mut extent_now = extent(&grid);
+        let keys = grid.keys();
+        let mut extent_now = grid.extent();
         for (i, j) in keys {
             for (di, dj) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
                 let t = (i + di, j + dj);
-                if grid.contains_key(&t) || !within(&extent_now, t, maxside) {
+                if grid.get(t).is_some() || !within(&extent_now, t, maxside) {
                     continue;
                 }
-                let p = pts[grid[&(i, j)]];
+                let Some(n) = grid.get((i, j)) else { continue };
+                let p = pts[n];
                 // Step along this axis: from the node behind, else from a neighbouring line.
-                let step = if let Some(&q) = grid.get(&(i - di, j - dj)) {
+                let step = if let Some(q) = grid.get((i - di, j - dj)) {
                     Some([p[0] - pts[q][0], p[1] - pts[q][1]])
                 } else {
                     [(dj, di), (-dj, -di)].iter().find_map(|&(oi, oj)| {
-                        let s = grid.get(&(i + oi, j + oj))?;
-                        let e = grid.get(&(i + oi + di, j + oj + dj))?;
-                        Some([pts[*e][0] - pts[*s][0], pts[*e][1] - pts[*s][1]])
+                        let s = grid.get((i + oi, j + oj))?;
+                        let e = grid.get((i + oi + di, j + oj + dj))?;
+                        Some([pts[e][0] - pts[s][0], pts[e][1] - pts[s][1]])
                     })
                 };
                 let Some(step) = step else { continue };
                 let pred = [p[0] + step[0], p[1] + step[1]];
                 let len2 = step[0] * step[0] + step[1] * step[1];
                 let tol2 = 0.35f32.powi(2) * len2;
-                let best = (0..pts.len())
-                    .filter(|&k| !used[k])
-                    .map(|k| (k, dist2(pts[k], pred)))
-                    .filter(|&(_, d)| d < tol2)
-                    .min_by(|x, y| x.1.total_cmp(&y.1))
+                let best = c
+                    .buckets
+                    .nearest(pts, pred, tol2, |k| !used[k] && resp[k] >= c.floor)
                     .filter(|&(k, _)| is_x_junction(img, pts[k], ring_radius(len2.sqrt())));
                 if let Some((k, _)) = best {
                     grid.insert(t, k);
@@ -302,7 +324,7 @@ fn grow(
             }
         }
     }
-    let (mi, ma) = extent(&grid);
+    let (mi, ma) = grid.extent();
     // The complete window (either orientation) with the strongest total response.
     let mut best: Option<(f32, i32, i32, bool)> = None;
     for transposed in [false, true] {
@@ -318,8 +340,8 @@ fn grow(
                 let mut full = true;
                 'w: for i in i0..i0 + ww {
                     for j in j0..j0 + wh {
-                        match grid.get(&(i, j)) {
-                            Some(&k) => sum += resp[k],
+                        match grid.get((i, j)) {
+                            Some(k) => sum += resp[k],
                             None => {
                                 full = false;
                                 break 'w;
@@ -334,7 +356,8 @@ fn grow(
         }
     }
     let (_, i0, j0, transposed) = best?;
-    let at = |i: usize, j: usize| pts[grid[&(i0 + i as i32, j0 + j as i32)]];
+    // Every node of the chosen window was checked present above.
+    let at = |i: usize, j: usize| pts[grid.get((i0 + i as i32, j0 + j as i32)).unwrap_or(seed)];
     // Rows of `cols` corners: along grid i, or along j when the window is transposed.
     let mut out: Vec<[f32; 2]> = if !transposed {
         (0..rows)
@@ -370,16 +393,6 @@ fn grow(
 fn within(e: &((i32, i32), (i32, i32)), t: (i32, i32), maxside: i32) -> bool {
     let (mi, ma) = e;
     ma.0.max(t.0) - mi.0.min(t.0) < maxside && ma.1.max(t.1) - mi.1.min(t.1) < maxside
-}
-
-fn extent(g: &HashMap<(i32, i32), usize>) -> ((i32, i32), (i32, i32)) {
-    let mut mi = (i32::MAX, i32::MAX);
-    let mut ma = (i32::MIN, i32::MIN);
-    for &(i, j) in g.keys() {
-        mi = (mi.0.min(i), mi.1.min(j));
-        ma = (ma.0.max(i), ma.1.max(j));
-    }
-    (mi, ma)
 }
 
 #[cfg(test)]
