@@ -6,7 +6,7 @@
 //! Corner ids are OpenCV's (row by row over the inner corners), so boards printed by OpenCV and
 //! by `markerloc charuco` are interchangeable.
 
-use super::subpix::{corner_subpix, SubpixCriteria};
+use super::subpix::{corner_subpix, saddle_refine, SubpixCriteria};
 use super::zhang::homography_4pt;
 use super::View;
 use crate::detect::{Detector, DetectorParams, Marker};
@@ -49,6 +49,9 @@ pub struct CharucoDetector {
     pub min_markers: usize,
     /// Stop rule of the subpixel refinement of each corner.
     pub subpix: SubpixCriteria,
+    /// Radius of the saddle-point step after `cornerSubPix` ([`saddle_refine`]), capped by the
+    /// marker-free window; 0 skips it (corners then equal OpenCV's `CharucoDetector`'s).
+    pub saddle_radius: usize,
 }
 
 impl CharucoDetector {
@@ -65,6 +68,7 @@ impl CharucoDetector {
                 max_iter: 30,
                 eps: 0.1,
             },
+            saddle_radius: 4,
         })
     }
 
@@ -142,7 +146,10 @@ impl CharucoDetector {
                 }
             }
             let win = ((min_d - 2.0) as i64).clamp(1, 10) as usize;
-            let refined = corner_subpix(&img, guess, win, crit);
+            let mut refined = corner_subpix(&img, guess, win, crit);
+            if self.saddle_radius > 0 {
+                refined = saddle_refine(&img, refined, self.saddle_radius.min(win.max(2)), 3);
+            }
             out.ids.push(k as u32);
             out.corners.push(refined);
         }

@@ -3,6 +3,7 @@
 //! corner is the least-squares point q minimising Σ w·(∇I·(p − q))²; iterate from the guess.
 
 use crate::image::ImageView;
+use nalgebra::{Matrix6, Vector6};
 
 /// Stop rule (OpenCV `TermCriteria(MAX_ITER | EPS, max_iter, eps)`).
 #[derive(Clone, Copy, Debug)]
@@ -81,4 +82,64 @@ pub fn corner_subpix(img: &ImageView, p: [f32; 2], half_win: usize, c: SubpixCri
         ci = start;
     }
     ci
+}
+
+/// Saddle-point refinement of a chessboard X-junction: fit I(x, y) ≈ a·x² + b·xy + c·y² + d·x +
+/// e·y + f by Gaussian-weighted least squares (σ = radius/2) to a (2·radius+1)² bilinear patch
+/// centred on the estimate, move to the quadratic's stationary point and repeat (up to `iters`
+/// times, until the step is below 0.001 px).
+///
+/// Why: `cornerSubPix`'s gradient-orthogonality condition is biased on blurred, perspective-
+/// warped junctions (the edges near the window border are not straight through the corner and
+/// the window is clipped by the marker corners); the quadratic's stationary point is the
+/// junction's point of symmetry, which a blurred X-junction keeps under any local affine warp.
+/// On rendered ChArUco views (640×480, blur 0.6, noise 2) it cuts the corner error vs the exact
+/// truth several-fold (figures in `charuco.rs`).
+///
+/// Returns `p` unchanged when the fit is not a saddle (det of the Hessian ≥ 0: no junction, or
+/// flat patch) or the estimate walks further than `radius` from `p`.
+pub fn saddle_refine(img: &ImageView, p: [f32; 2], radius: usize, iters: usize) -> [f32; 2] {
+    let r = radius.max(1) as i64;
+    let s2 = 2.0 * (r as f64 / 2.0).powi(2);
+    // The design matrix depends only on the integer offsets, so its normal matrix is fixed.
+    let mut m = Matrix6::<f64>::zeros();
+    for y in -r..=r {
+        for x in -r..=r {
+            let (xf, yf) = (x as f64, y as f64);
+            let a = Vector6::new(xf * xf, xf * yf, yf * yf, xf, yf, 1.0);
+            m += (-(xf * xf + yf * yf) / s2).exp() * a * a.transpose();
+        }
+    }
+    let Some(chol) = m.cholesky() else {
+        return p;
+    };
+    let mut q = [p[0] as f64, p[1] as f64];
+    for _ in 0..iters.max(1) {
+        let mut v = Vector6::<f64>::zeros();
+        for y in -r..=r {
+            for x in -r..=r {
+                let (xf, yf) = (x as f64, y as f64);
+                let w = (-(xf * xf + yf * yf) / s2).exp();
+                let i = img.sample_bilinear((q[0] + xf) as f32, (q[1] + yf) as f32) as f64;
+                v += w * i * Vector6::new(xf * xf, xf * yf, yf * yf, xf, yf, 1.0);
+            }
+        }
+        let c = chol.solve(&v);
+        let (h11, h12, h22) = (2.0 * c[0], c[1], 2.0 * c[2]);
+        let det = h11 * h22 - h12 * h12;
+        if !(det < 0.0) {
+            return p;
+        }
+        // H·δ = −(d, e)
+        let dx = (-c[3] * h22 + c[4] * h12) / det;
+        let dy = (-c[4] * h11 + c[3] * h12) / det;
+        q = [q[0] + dx, q[1] + dy];
+        if !((q[0] - p[0] as f64).abs() <= r as f64 && (q[1] - p[1] as f64).abs() <= r as f64) {
+            return p;
+        }
+        if dx * dx + dy * dy < 1e-6 {
+            break;
+        }
+    }
+    [q[0] as f32, q[1] as f32]
 }
