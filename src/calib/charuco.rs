@@ -5,6 +5,8 @@
 //! corners, and keep the corners whose neighbouring markers were all seen (`minMarkers = 2`).
 //! Corner ids are OpenCV's (row by row over the inner corners), so boards printed by OpenCV and
 //! by `markerloc charuco` are interchangeable.
+//! An optional saddle-point step after `cornerSubPix` ([`CharucoDetector::saddle_radius`], off by
+//! default) is 2–3× more accurate on rendered views.
 
 use super::subpix::{corner_subpix, saddle_refine, SubpixCriteria};
 use super::zhang::homography_4pt;
@@ -49,8 +51,18 @@ pub struct CharucoDetector {
     pub min_markers: usize,
     /// Stop rule of the subpixel refinement of each corner.
     pub subpix: SubpixCriteria,
-    /// Radius of the saddle-point step after `cornerSubPix` ([`saddle_refine`]), capped by the
-    /// marker-free window; 0 skips it (corners then equal OpenCV's `CharucoDetector`'s).
+    /// Radius of an optional saddle-point step after `cornerSubPix` ([`saddle_refine`]),
+    /// capped by the marker-free window; 0 (the default) skips it, so corners equal OpenCV's
+    /// `CharucoDetector`'s. Measured with 4 on rendered 640×480 views (7x5 DICT_5X5_100 board,
+    /// blur 0.6, noise 2, `synth-board --random-camera S --seed S`), corner RMS vs exact truth,
+    /// without → with: seed 3 0.038 → 0.018 px, 11 0.076 → 0.023, 12 0.046 → 0.022,
+    /// 13 0.054 → 0.020, 14 0.061 → 0.023 (OpenCV 0.045–0.106). fx error median over 8 noise
+    /// draws (`scripts/calib_noise_trials.py`), without → with (OpenCV): seed 3 0.035 → 0.006 %
+    /// (0.012), 11 0.007 → 0.022 (0.032), 12 0.020 → 0.002 (0.020), 13 0.021 → 0.015 (0.019),
+    /// 14 0.037 → 0.019 (0.137). Not the default because on the real `robo_charuco_5x7_calib`
+    /// photos it moves corners by 0.15 px on average from OpenCV's (the calibration RMS drops
+    /// 0.197 → 0.188 px there, so not obviously for the worse), which the OpenCV-parity test
+    /// forbids, and seed 11's fx median got worse (still better than OpenCV's).
     pub saddle_radius: usize,
 }
 
@@ -68,7 +80,7 @@ impl CharucoDetector {
                 max_iter: 30,
                 eps: 0.1,
             },
-            saddle_radius: 4,
+            saddle_radius: 0,
         })
     }
 

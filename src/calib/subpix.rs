@@ -89,12 +89,11 @@ pub fn corner_subpix(img: &ImageView, p: [f32; 2], half_win: usize, c: SubpixCri
 /// centred on the estimate, move to the quadratic's stationary point and repeat (up to `iters`
 /// times, until the step is below 0.001 px).
 ///
-/// Why: `cornerSubPix`'s gradient-orthogonality condition is biased on blurred, perspective-
-/// warped junctions (the edges near the window border are not straight through the corner and
-/// the window is clipped by the marker corners); the quadratic's stationary point is the
-/// junction's point of symmetry, which a blurred X-junction keeps under any local affine warp.
-/// On rendered ChArUco views (640×480, blur 0.6, noise 2) it cuts the corner error vs the exact
-/// truth several-fold (figures in `charuco.rs`).
+/// Why: the quadratic's stationary point is the junction's point of symmetry, which a blurred
+/// X-junction keeps under any local affine warp, whereas `cornerSubPix`'s gradient condition
+/// leaves errors of several hundredths of a pixel on rendered ChArUco views (not analysed further;
+/// the window clipped by the marker corners is one suspect). With radius 4 it cuts the corner
+/// error vs the exact truth 2–3-fold there (figures at `CharucoDetector::saddle_radius`).
 ///
 /// Returns `p` unchanged when the fit is not a saddle (det of the Hessian ≥ 0: no junction, or
 /// flat patch) or the estimate walks further than `radius` from `p`.
@@ -142,4 +141,47 @@ pub fn saddle_refine(img: &ImageView, p: [f32; 2], radius: usize, iters: usize) 
         }
     }
     [q[0] as f32, q[1] as f32]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::GrayImage;
+
+    /// A blurred X-junction at `c` whose two edges run at 10° and 95° (an affinely warped square
+    /// corner, as perspective makes it locally), 8-bit quantised.
+    fn junction(c: [f64; 2]) -> GrayImage {
+        let (w, h) = (41, 41);
+        let n1 = [10f64.to_radians().sin(), -10f64.to_radians().cos()];
+        let n2 = [95f64.to_radians().sin(), -95f64.to_radians().cos()];
+        let mut data = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let d = [x as f64 - c[0], y as f64 - c[1]];
+                let s1 = (n1[0] * d[0] + n1[1] * d[1]) / 0.8;
+                let s2 = (n2[0] * d[0] + n2[1] * d[1]) / 0.8;
+                data[y * w + x] = (128.0 + 100.0 * s1.tanh() * s2.tanh()).round() as u8;
+            }
+        }
+        GrayImage::from_vec(w, h, data).unwrap()
+    }
+
+    #[test]
+    fn saddle_step_finds_a_skewed_junction_to_a_hundredth_of_a_pixel() {
+        let c = [20.3, 19.65];
+        let img = junction(c);
+        let v = img.view().unwrap();
+        let start = [(c[0] + 0.7) as f32, (c[1] - 0.5) as f32];
+        let q = saddle_refine(&v, start, 4, 3);
+        let err = ((q[0] as f64 - c[0]).powi(2) + (q[1] as f64 - c[1]).powi(2)).sqrt();
+        assert!(err < 0.01, "saddle error {err} px at {q:?}");
+    }
+
+    #[test]
+    fn saddle_step_leaves_points_without_a_junction_alone() {
+        // Flat patch: no stationary saddle.
+        let flat = GrayImage::filled(21, 21, 90);
+        let p = [10.2, 9.7];
+        assert_eq!(saddle_refine(&flat.view().unwrap(), p, 4, 3), p);
+    }
 }
