@@ -126,7 +126,8 @@ pub fn saddle_refine(img: &ImageView, p: [f32; 2], radius: usize, iters: usize) 
         let c = chol.solve(&v);
         let (h11, h12, h22) = (2.0 * c[0], c[1], 2.0 * c[2]);
         let det = h11 * h22 - h12 * h12;
-        if !(det < 0.0) {
+        // Not a saddle (or NaN): leave the corner where cornerSubPix put it.
+        if det.is_nan() || det >= 0.0 {
             return p;
         }
         // H·δ = −(d, e)

@@ -68,13 +68,20 @@ pub fn parse_chessboard(spec: &str) -> anyhow::Result<(usize, usize, f64)> {
     Ok((cols, rows, parse_len(sq, "square length")?))
 }
 
+/// Radius (px) of the saddle-point step of ChArUco corners found for calibration.
+pub const SADDLE_RADIUS: usize = 4;
+
 impl Target {
-    /// A ChArUco board spec (see [`parse_charuco`]) with its detector.
+    /// A ChArUco board spec (see [`parse_charuco`]) with its detector. Calibration and hand-eye
+    /// use the saddle-point step after `cornerSubPix` (radius [`SADDLE_RADIUS`]): on rendered
+    /// views with a known camera it halves the corner error and makes the focal length, principal
+    /// point and distortion at least as good as OpenCV's on all five test cameras (figures at
+    /// [`CharucoDetector::saddle_radius`]); the plain detector keeps OpenCV's corners.
     pub fn charuco(spec: &str, legacy: bool) -> anyhow::Result<Self> {
-        Ok(Self::Charuco(Box::new(CharucoDetector::new(
-            parse_charuco(spec, legacy)?,
-            DetectorParams::default(),
-        )?)))
+        let mut det =
+            CharucoDetector::new(parse_charuco(spec, legacy)?, DetectorParams::default())?;
+        det.saddle_radius = SADDLE_RADIUS;
+        Ok(Self::Charuco(Box::new(det)))
     }
 
     /// A chessboard spec (see [`parse_chessboard`]).
