@@ -1,6 +1,6 @@
-//! Thread-CPU time of the contour stages on one image, per threshold window (development aid).
-use markerloc::detect::components::Components;
-use markerloc::detect::contours::Contours;
+//! Thread-CPU time of the threshold and border-following stages on one image, per threshold
+//! window, the minimum over the repetitions (development aid): `cargo run --release --example stage_profile -- IMAGE... [--reps N]`.
+use markerloc::detect::contours::{BorderFilter, Contours, DEFAULT_SLACK};
 use markerloc::detect::threshold::Threshold;
 use markerloc::image::io::load_gray;
 
@@ -15,40 +15,44 @@ fn cpu_ms() -> f64 {
 }
 
 fn main() -> anyhow::Result<()> {
-    for path in std::env::args().skip(1) {
-        let img = load_gray(std::path::Path::new(&path))?;
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let reps = match args.iter().position(|a| a == "--reps") {
+        Some(k) => args.get(k + 1).map_or(Ok(10), |s| s.parse())?,
+        None => 10,
+    };
+    let skip = |k: usize| k > 0 && args[k - 1] == "--reps";
+    for (k, path) in args.iter().enumerate() {
+        if path == "--reps" || skip(k) {
+            continue;
+        }
+        let img = load_gray(std::path::Path::new(path))?;
         let v = img.view()?;
         let side = img.width().max(img.height()) as f64;
-        let (minl, maxl) = ((0.03 * side) as usize, (4.0 * side) as usize);
+        let filter = BorderFilter {
+            min_len: (0.03 * side) as usize,
+            max_len: (4.0 * side) as usize,
+            holes: false,
+            slack: DEFAULT_SLACK,
+        };
         let mut th = Threshold::default();
-        let mut comp = Components::default();
         let mut cont = Contours::default();
-        let reps = 10;
-        for win in [3usize, 13, 23] {
-            let mut t = [0.0f64; 4];
-            let mut n = [0usize; 3];
+        for win in [3usize, 5, 13, 23] {
+            let (mut t_thr, mut t_all) = (f64::INFINITY, f64::INFINITY);
             for _ in 0..reps {
                 th.prepare(v, 23);
                 let c0 = cpu_ms();
                 th.run(v, win, 7.0, None);
-                t[0] += cpu_ms() - c0;
+                t_thr = t_thr.min(cpu_ms() - c0);
                 let c0 = cpu_ms();
-                comp.find(th.run(v, win, 7.0, None), minl, maxl, 0.0, &mut cont);
-                t[1] += cpu_ms() - c0;
-                let c0 = cpu_ms();
-                comp.find(th.run(v, win, 7.0, None), minl, maxl, 1.25, &mut cont);
-                t[2] += cpu_ms() - c0;
-                n[0] = cont.contours.len();
-                n[2] = comp.run_count();
-                n[1] = cont.points.len();
-                let c0 = cpu_ms();
-                cont.find(th.run(v, win, 7.0, None), minl, maxl);
-                t[3] += cpu_ms() - c0;
+                cont.find(th.run(v, win, 7.0, None), &filter);
+                t_all = t_all.min(cpu_ms() - c0);
             }
-            let t = t.map(|x| x / reps as f64);
             println!(
-                "{path} win {win}: thr {:.2} label {:.2} label+trace {:.2} suzuki {:.2} (minus thr); kept {} ({} pts), runs {}",
-                t[0], t[1] - t[0], t[2] - t[0], t[3] - t[0], n[0], n[1], n[2]
+                "{path} win {win}: threshold {:.3} ms, borders {:.3} ms; kept {} ({} points)",
+                t_thr,
+                t_all - t_thr,
+                cont.contours.len(),
+                cont.points.len()
             );
         }
     }

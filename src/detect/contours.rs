@@ -1,11 +1,26 @@
 //! Border following (Suzuki & Abe 1985, the algorithm behind OpenCV's `findContours`) on the
-//! padded binary image, listing every outer and hole border (`RETR_LIST`, `CHAIN_APPROX_NONE`).
+//! padded binary image (`RETR_LIST`, `CHAIN_APPROX_NONE`), keeping only the borders that could
+//! be a marker's edge.
 //!
 //! No hierarchy is needed, so the label image is the binary image itself with four states:
 //! 0 light, 1 dark and not yet on a followed border, 2 on a followed border, 3 on a followed
-//! border whose right neighbour is light (Suzuki's negative label). Only contours whose length
-//! is within the marker perimeter limits are stored; the others are still followed (to mark them)
-//! but not kept.
+//! border whose right neighbour is light (Suzuki's negative label). Every border is followed —
+//! the marks are what tells the raster scan that a border has been seen — but only those whose
+//! length is within the marker perimeter limits, and that are not far from convex, are stored.
+//!
+//! Written by hand because this is where a detector spends its time: a cluttered 640x480
+//! binary image has 10–20 thousand borders and 100 thousand border pixels. What makes it fast:
+//! - one pass first writes every pixel's eight neighbours as a byte (whole rows of shifted
+//!   slices, vectorised), so a step of the follower is one load, one table lookup ([`NEXT`]:
+//!   Suzuki's counter-clockwise search precomputed for every neighbourhood and entry direction)
+//!   and an add, with no data-dependent branch (probing neighbours one by one mispredicts every
+//!   step), and its mark goes to the other buffer, so no step waits for the previous store;
+//! - the raster scan tests sixteen pixels at a time for a border start (SSE2 / NEON), and marks
+//!   isolated pixels (half of all borders in clutter) without following them.
+//!
+//! Measured (`markerloc bench detect`, same session): the whole detector went from 5.9 to 3.6 ms
+//! on the 640x480 bench images and from 17.3 to 11.1 ms at 1280x720 when this replaced
+//! run-length union–find labelling followed by tracing only the components' outer borders.
 
 use super::threshold::BinaryImage;
 use std::ops::Range;
@@ -15,6 +30,9 @@ use std::ops::Range;
 pub struct Contours {
     pub points: Vec<[i32; 2]>,
     pub contours: Vec<Contour>,
+    /// Per padded pixel: its dark neighbours (see [`RASTER_BIT`]).
+    neighbours: Vec<u8>,
+    follower: Follower,
 }
 
 /// One border: its points in [`Contours::points`], and whether it is a hole border (the boundary
@@ -25,163 +43,387 @@ pub struct Contour {
     pub hole: bool,
 }
 
+/// Which borders [`Contours::find`] keeps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BorderFilter {
+    /// Fewest and most points.
+    pub min_len: usize,
+    pub max_len: usize,
+    /// Also keep hole borders (where an inverted marker's edge is).
+    pub holes: bool,
+    /// Keep a border only if it has at most `slack · 2(bw + bh)` points, `bw × bh` its bounding
+    /// box: an 8-connected closed border around a convex region has at most `2(bw + bh)`, so a
+    /// longer one is far from convex and cannot give a quad. Measured on the rendered 640x480 and
+    /// 1280x720 sets: 1.0, 1.25 and no limit find the same markers; [`DEFAULT_SLACK`] leaves
+    /// room for ragged edges.
+    pub slack: f32,
+}
+
+/// See [`BorderFilter::slack`].
+pub const DEFAULT_SLACK: f32 = 1.25;
+
 /// 8-neighbourhood, counter-clockwise on screen starting east (OpenCV's `CodeDeltas`).
 const DX: [isize; 8] = [1, 1, 0, -1, -1, -1, 0, 1];
 const DY: [isize; 8] = [0, -1, -1, -1, 0, 1, 1, 1];
 
-/// Index offsets of the 8 neighbours in a padded image of row length `stride`.
-pub(super) fn neighbour_offsets(stride: usize) -> [isize; 8] {
-    std::array::from_fn(|k| DY[k] * stride as isize + DX[k])
+/// Bit of direction `k` in a neighbourhood byte, whose bits are in raster order: NW, N, NE, W,
+/// E, SW, S, SE.
+const RASTER_BIT: [u8; 8] = [4, 2, 1, 0, 3, 5, 6, 7];
+
+/// `NEXT[s << 8 | m]`: searching counter-clockwise from direction `s + 1` around a pixel whose
+/// dark neighbours are `m`, the first dark direction (bits 0–2), and whether the search passed
+/// the east neighbour and found it light (bit 3) — exactly Suzuki's step 3.4, precomputed.
+static NEXT: [u8; 2048] = next_table();
+
+const fn next_table() -> [u8; 2048] {
+    let mut t = [0u8; 2048];
+    let mut s_end = 0;
+    while s_end < 8 {
+        let mut m = 0;
+        while m < 256 {
+            let mut s = s_end;
+            let mut found = s_end;
+            let mut k = 0;
+            while k < 8 {
+                s = (s + 1) & 7;
+                if m >> RASTER_BIT[s] & 1 == 1 {
+                    found = s;
+                    break;
+                }
+                k += 1;
+            }
+            // The search wrapped past east (direction 0) and east itself was light.
+            let east = found != 0 && found <= s_end && m != 0;
+            t[s_end << 8 | m] = found as u8 | (east as u8) << 3;
+            m += 1;
+        }
+        s_end += 1;
+    }
+    t
+}
+
+/// Clear the one-pixel frame (and any padding right of it), so that every dark pixel is an
+/// interior one: border following never leaves the buffer.
+fn zero_frame(data: &mut [u8], w: usize, h: usize, stride: usize) {
+    data[..stride].fill(0);
+    data[(h + 1) * stride..(h + 2) * stride].fill(0);
+    for y in 1..=h {
+        data[y * stride] = 0;
+        data[y * stride + w + 1..(y + 1) * stride].fill(0);
+    }
+}
+
+/// `out[i]`: the dark neighbours of padded pixel `i` of `data` (0/1 values, zero frame) as a
+/// byte, for the interior pixels (written as whole rows of shifted slices, which the compiler
+/// turns into SIMD). Frame entries are not written: they are 0 after a resize and never read
+/// otherwise (only dark pixels' neighbourhoods are).
+fn neighbour_bytes(data: &[u8], w: usize, h: usize, stride: usize, out: &mut Vec<u8>) {
+    if out.len() != data.len() {
+        out.clear();
+        out.resize(data.len(), 0);
+    }
+    for y in 1..=h {
+        let row = |k: usize| &data[k * stride..k * stride + w + 2];
+        let (a, b, c) = (row(y - 1), row(y), row(y + 1));
+        let o = &mut out[y * stride + 1..y * stride + 1 + w];
+        let (a0, a1, a2) = (&a[..w], &a[1..w + 1], &a[2..w + 2]);
+        let (b0, b2) = (&b[..w], &b[2..w + 2]);
+        let (c0, c1, c2) = (&c[..w], &c[1..w + 1], &c[2..w + 2]);
+        for x in 0..w {
+            o[x] = a0[x]
+                | a1[x] << 1
+                | a2[x] << 2
+                | b0[x] << 3
+                | b2[x] << 4
+                | c0[x] << 5
+                | c1[x] << 6
+                | c2[x] << 7;
+        }
+    }
 }
 
 impl Contours {
-    /// Follow every border of `bin` and keep those with `min_len..=max_len` points.
-    pub fn find(&mut self, bin: BinaryImage<'_>, min_len: usize, max_len: usize) {
+    /// Follow every border of `bin` and keep those `filter` accepts. `bin`'s values must be 0
+    /// and 1; its frame is cleared.
+    pub fn find(&mut self, bin: BinaryImage<'_>, filter: &BorderFilter) {
         self.points.clear();
         self.contours.clear();
         let (w, h, stride) = (bin.width, bin.height, bin.stride);
         let data = bin.data;
-        if w == 0 || h == 0 || data.len() < stride * (h + 2) {
+        if w == 0 || h == 0 || stride < w + 2 || data.len() < stride * (h + 2) {
             return;
         }
-        let offs = neighbour_offsets(stride);
+        let data = &mut data[..stride * (h + 2)];
+        zero_frame(data, w, h, stride);
+        // Any non-zero value counts as dark.
+        for v in data.iter_mut() {
+            *v = (*v != 0) as u8;
+        }
+        neighbour_bytes(data, w, h, stride, &mut self.neighbours);
+        self.follower.set_stride(stride);
         for y in 1..=h {
             let row0 = y * stride;
             let mut x = 1;
             while x <= w {
+                // Border starts among the next sixteen pixels (those past the row end masked
+                // off): an unmarked dark pixel with a light left neighbour starts an outer
+                // border, a dark pixel not marked 3 with a light right neighbour a hole border.
                 let i = row0 + x;
-                let p = data[i];
-                // Skip eight pixels at a time where no border can start: all light, or all
-                // dark with dark neighbours (values are 0..=3, so `v | v >> 1` has bit 0 set
-                // exactly for the non-zero bytes).
-                if x + 9 <= w + 1 {
-                    if let (Some(l), Some(c), Some(r)) = (
-                        data.get(i - 1..i + 7),
-                        data.get(i..i + 8),
-                        data.get(i + 1..i + 9),
-                    ) {
-                        let word = |b: &[u8]| {
-                            let v = u64::from_le_bytes([
-                                b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7],
-                            ]);
-                            (v | v >> 1) & 0x0101_0101_0101_0101
-                        };
-                        let nc = word(c);
-                        if nc == 0 || (nc & word(l) & word(r)) == 0x0101_0101_0101_0101 {
-                            x += 8;
-                            continue;
-                        }
+                let (mut starts, mut isolated) = scan::starts(data, &self.neighbours, i);
+                let left = w + 1 - x;
+                if left < 16 {
+                    starts &= (1 << left) - 1;
+                    isolated &= (1 << left) - 1;
+                }
+                if filter.min_len > 1 {
+                    // An isolated pixel is a whole (unkept) border by itself: marked at once.
+                    let mut m = isolated;
+                    while m != 0 {
+                        data[i + m.trailing_zeros() as usize] = 3;
+                        m &= m - 1;
                     }
-                }
-                if p == 0 {
-                    x += 1;
-                    continue;
-                }
-                let start = if p == 1 && data[i - 1] == 0 {
-                    Some(false)
-                } else if p <= 2 && data[i + 1] == 0 {
-                    Some(true)
                 } else {
-                    None
-                };
-                if let Some(is_hole) = start {
-                    let first = self.points.len();
-                    let ok = follow(
-                        data,
-                        i,
-                        is_hole,
-                        &offs,
-                        stride,
-                        (max_len, usize::MAX),
-                        &mut self.points,
-                    );
-                    let n = self.points.len() - first;
-                    if ok && n >= min_len && n <= max_len {
-                        self.contours.push(Contour {
-                            range: first..self.points.len(),
-                            hole: is_hole,
-                        });
-                    } else {
-                        self.points.truncate(first);
+                    // One-point borders are wanted, in raster order.
+                    starts |= isolated;
+                }
+                // Following a border marks pixels, which can only cancel later starts of this
+                // chunk (never create one), so each is checked again when its turn comes.
+                while starts != 0 {
+                    let j = i + starts.trailing_zeros() as usize;
+                    starts &= starts - 1;
+                    let (p, nb) = (data[j], self.neighbours[j]);
+                    let (west_dark, east_dark) = (nb >> 3 & 1 == 1, nb >> 4 & 1 == 1);
+                    if p == 1 && !west_dark {
+                        self.follow_and_keep(data, j, false, filter);
+                    } else if (p == 1 || p == 2) && !east_dark {
+                        self.follow_and_keep(data, j, true, filter);
                     }
                 }
-                x += 1;
+                x += 16;
             }
+        }
+    }
+
+    fn follow_and_keep(&mut self, data: &mut [u8], i0: usize, is_hole: bool, f: &BorderFilter) {
+        let first = self.points.len();
+        let store = if !is_hole || f.holes { f.max_len } else { 0 };
+        let n = self
+            .follower
+            .follow(data, &self.neighbours, i0, is_hole, store, &mut self.points);
+        let keep = store > 0 && n >= f.min_len && n <= f.max_len && {
+            let pts = &self.points[first..];
+            let (mut x0, mut x1, mut y0, mut y1) = (i32::MAX, i32::MIN, i32::MAX, i32::MIN);
+            for p in pts {
+                x0 = x0.min(p[0]);
+                x1 = x1.max(p[0]);
+                y0 = y0.min(p[1]);
+                y1 = y1.max(p[1]);
+            }
+            let bound = 2 * ((x1 - x0 + 1) + (y1 - y0 + 1)) as usize;
+            n as f32 <= f.slack * bound as f32
+        };
+        if keep {
+            self.contours.push(Contour {
+                range: first..self.points.len(),
+                hole: is_hole,
+            });
+        } else {
+            self.points.truncate(first);
         }
     }
 }
 
-/// Follow one border starting at index `i0`; pushes its points (image coordinates) and returns
-/// false when it was longer than `max_len` (points beyond that are not stored). `(max_len,
-/// give_up)`: past `give_up` points the border is abandoned at once, unmarked beyond (only for
-/// callers that do not rely on the labels to find where borders start).
-pub(super) fn follow(
-    data: &mut [u8],
-    i0: usize,
-    is_hole: bool,
-    offs: &[isize; 8],
+/// The border follower's tables for one row stride.
+#[derive(Default)]
+struct Follower {
     stride: usize,
-    (max_len, give_up): (usize, usize),
-    out: &mut Vec<[i32; 2]>,
-) -> bool {
-    let first = out.len();
-    let step = |i: usize, s: usize| (i as isize + offs[s]) as usize;
-    // Image coordinates of i0 (padded index minus the frame); updated incrementally below.
-    let (mut x, mut y) = ((i0 % stride) as i32 - 1, (i0 / stride) as i32 - 1);
-    // Look clockwise from the light neighbour for the first dark one.
-    let s_end = if is_hole { 0 } else { 4 };
-    let mut s = s_end;
-    let mut i1;
-    loop {
-        s = (s + 7) & 7;
-        i1 = step(i0, s);
-        if data[i1] != 0 || s == s_end {
-            break;
+    offs: [isize; 8],
+    /// [`NEXT`] with the step folded in: `index offset << 12 | next entry direction << 8 |
+    /// east << 3 | direction`, where the next entry direction (the way back) is `direction + 4`.
+    steps: Vec<i32>,
+}
+
+/// Widest row stride whose neighbour offsets fit [`Follower::steps`]' entries.
+const MAX_STRIDE: usize = (1 << 18) - 2;
+
+impl Follower {
+    fn set_stride(&mut self, stride: usize) {
+        if self.stride == stride && self.steps.len() == NEXT.len() {
+            return;
+        }
+        self.stride = stride;
+        self.offs = std::array::from_fn(|k| DY[k] * stride as isize + DX[k]);
+        self.steps.clear();
+        if stride <= MAX_STRIDE {
+            self.steps.extend(NEXT.iter().map(|&e| {
+                let dir = (e & 7) as usize;
+                (self.offs[dir] as i32) << 12 | (((dir + 4) & 7) as i32) << 8 | e as i32
+            }));
         }
     }
-    if data[i1] == 0 {
-        // Isolated pixel.
-        data[i0] = 3;
-        out.push([x, y]);
-        return true;
-    }
-    let mut i3 = i0;
-    let mut len = 0usize;
-    loop {
-        let s_end = s;
-        let mut i4;
-        loop {
-            s = (s + 1) & 7;
-            i4 = step(i3, s);
-            if data[i4] != 0 {
-                break;
+
+    /// Follow one border starting at padded index `i0` (Suzuki's steps 3.1–3.5), mark it, and
+    /// push its first `max_points` points (image coordinates) to `out`; returns its length.
+    /// `data` must have a zero frame, `neighbours` be its neighbour bytes, and the stride be
+    /// [`Follower::set_stride`]'s.
+    ///
+    /// The follower reads only `neighbours` and writes marks only to `data`, so a step never
+    /// waits for the previous step's store.
+    fn follow(
+        &self,
+        data: &mut [u8],
+        neighbours: &[u8],
+        i0: usize,
+        is_hole: bool,
+        max_points: usize,
+        out: &mut Vec<[i32; 2]>,
+    ) -> usize {
+        let stride = self.stride;
+        let Some(&m0) = neighbours.get(i0) else {
+            return 0;
+        };
+        if data.get(i0).is_none_or(|&v| v == 0)
+            || i0 < stride + 1
+            || i0 + stride + 1 >= data.len()
+            || neighbours.len() != data.len()
+            || self.steps.len() != NEXT.len()
+        {
+            return 0;
+        }
+        let (mut x, mut y) = ((i0 % stride) as i32 - 1, (i0 / stride) as i32 - 1);
+        // Look clockwise from the light neighbour (west for an outer border, east for a hole)
+        // for the first dark one.
+        let s_light = if is_hole { 0 } else { 4 };
+        let Some(s1) = (1..=8)
+            .map(|k| (s_light + 8 - k) & 7)
+            .find(|&s| m0 >> RASTER_BIT[s] & 1 == 1)
+        else {
+            // Isolated pixel.
+            data[i0] = 3;
+            if max_points > 0 {
+                out.push([x, y]);
             }
+            return 1;
+        };
+        let i1 = i0 as isize + self.offs[s1];
+        let (i0, mut i3, mut s) = (i0 as isize, i0 as isize, s1 << 8);
+        let steps = &self.steps[..NEXT.len()];
+        let mut len = 0;
+        loop {
+            // Counter-clockwise from the previous border pixel to the next dark neighbour.
+            // Every step goes to a dark pixel, and dark pixels are interior (zero frame), so
+            // `i3` stays inside the image (the accesses are still checked).
+            let m = neighbours.get(i3 as usize).copied().unwrap_or(0) as usize;
+            let e = steps[s | m];
+            if let Some(v) = data.get_mut(i3 as usize) {
+                *v = (*v).max(2 + (e >> 3 & 1) as u8);
+            }
+            len += 1;
+            if len <= max_points {
+                out.push([x, y]);
+            }
+            let i4 = i3 + (e >> 12) as isize;
+            if i4 == i0 && i3 == i1 {
+                return len;
+            }
+            i3 = i4;
+            s = (e & 0x700) as usize;
+            let d = (e & 7) as usize;
+            x += DX[d] as i32;
+            y += DY[d] as i32;
         }
-        // The east neighbour was examined (and light) when the counter-clockwise search wrapped.
-        if s.wrapping_sub(1) < s_end {
-            data[i3] = 3;
-        } else if data[i3] == 1 {
-            data[i3] = 2;
-        }
-        len += 1;
-        if len > give_up {
-            out.truncate(first);
-            return false;
-        }
-        if len <= max_len {
-            out.push([x, y]);
-        }
-        if i4 == i0 && i3 == i1 {
-            break;
-        }
-        i3 = i4;
-        x += DX[s] as i32;
-        y += DY[s] as i32;
-        s = (s + 4) & 7;
     }
-    len <= max_len || {
-        out.truncate(first);
-        false
+}
+
+/// The border-start test of sixteen pixels at a time: SSE2 on x86_64 and NEON on aarch64 (part
+/// of those targets' baseline, so chosen at compile time), a scalar loop elsewhere and for the
+/// last pixels of the buffer.
+mod scan {
+    /// Bit k: pixel `i + k` of `data` starts a border (an outer one: value 1 and light west
+    /// neighbour; a hole: value 1 or 2 and light east neighbour) and is not isolated; and the
+    /// isolated pixels of value 1 (no dark neighbour). Bytes past the buffer count as light.
+    #[inline]
+    pub fn starts(data: &[u8], neighbours: &[u8], i: usize) -> (u32, u32) {
+        match (data.get(i..i + 16), neighbours.get(i..i + 16)) {
+            (Some(c), Some(n)) => simd(c, n),
+            _ => scalar(
+                data.get(i..).unwrap_or(&[]),
+                neighbours.get(i..).unwrap_or(&[]),
+            ),
+        }
+    }
+
+    /// Reference (and tail) version: up to 16 pixels.
+    pub fn scalar(c: &[u8], n: &[u8]) -> (u32, u32) {
+        let (mut starts, mut isolated) = (0, 0);
+        for (k, (&c, &n)) in c.iter().zip(n).take(16).enumerate() {
+            let outer = c == 1 && n & 8 == 0;
+            let hole = (c == 1 || c == 2) && n & 16 == 0;
+            let iso = c == 1 && n == 0;
+            starts |= ((outer || hole) && !iso) as u32 * (1 << k);
+            isolated |= iso as u32 * (1 << k);
+        }
+        (starts, isolated)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    pub fn simd(c: &[u8], n: &[u8]) -> (u32, u32) {
+        use std::arch::x86_64::*;
+        if c.len() < 16 || n.len() < 16 {
+            return scalar(c, n);
+        }
+        // SAFETY: SSE2 is part of the x86_64 baseline; both loads read 16 bytes of slices
+        // checked above to hold at least 16.
+        unsafe {
+            let c = _mm_loadu_si128(c.as_ptr() as *const __m128i);
+            let n = _mm_loadu_si128(n.as_ptr() as *const __m128i);
+            let zero = _mm_setzero_si128();
+            let is1 = _mm_cmpeq_epi8(c, _mm_set1_epi8(1));
+            let is2 = _mm_cmpeq_epi8(c, _mm_set1_epi8(2));
+            let west_light = _mm_cmpeq_epi8(_mm_and_si128(n, _mm_set1_epi8(8)), zero);
+            let east_light = _mm_cmpeq_epi8(_mm_and_si128(n, _mm_set1_epi8(16)), zero);
+            let outer = _mm_and_si128(is1, west_light);
+            let hole = _mm_and_si128(_mm_or_si128(is1, is2), east_light);
+            let iso = _mm_and_si128(is1, _mm_cmpeq_epi8(n, zero));
+            let starts = _mm_movemask_epi8(_mm_or_si128(outer, hole)) as u32;
+            let iso = _mm_movemask_epi8(iso) as u32;
+            (starts & !iso, iso)
+        }
+    }
+
+    #[cfg(target_arch = "aarch64")]
+    pub fn simd(c: &[u8], n: &[u8]) -> (u32, u32) {
+        use std::arch::aarch64::*;
+        if c.len() < 16 || n.len() < 16 {
+            return scalar(c, n);
+        }
+        // SAFETY: NEON is part of the aarch64 baseline; both loads read 16 bytes of slices
+        // checked above to hold at least 16.
+        unsafe {
+            let c = vld1q_u8(c.as_ptr());
+            let n = vld1q_u8(n.as_ptr());
+            let is1 = vceqq_u8(c, vdupq_n_u8(1));
+            let is2 = vceqq_u8(c, vdupq_n_u8(2));
+            let west_light = vmvnq_u8(vtstq_u8(n, vdupq_n_u8(8)));
+            let east_light = vmvnq_u8(vtstq_u8(n, vdupq_n_u8(16)));
+            let outer = vandq_u8(is1, west_light);
+            let hole = vandq_u8(vorrq_u8(is1, is2), east_light);
+            let iso = vandq_u8(is1, vceqq_u8(n, vdupq_n_u8(0)));
+            // No movemask on NEON: weight each lane by its bit and add the halves.
+            let bits: [u8; 16] = [1, 2, 4, 8, 16, 32, 64, 128, 1, 2, 4, 8, 16, 32, 64, 128];
+            let bits = vld1q_u8(bits.as_ptr());
+            let mask = |v: uint8x16_t| {
+                let b = vandq_u8(v, bits);
+                vaddv_u8(vget_low_u8(b)) as u32 | (vaddv_u8(vget_high_u8(b)) as u32) << 8
+            };
+            let iso_m = mask(iso);
+            (mask(vorrq_u8(outer, hole)) & !iso_m, iso_m)
+        }
+    }
+
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    pub fn simd(c: &[u8], n: &[u8]) -> (u32, u32) {
+        scalar(c, n)
     }
 }
 
@@ -189,9 +431,80 @@ pub(super) fn follow(
 mod tests {
     use super::*;
 
-    fn run(img: &[&str], min: usize) -> Contours {
-        let h = img.len();
-        let w = img[0].len();
+    /// Suzuki's border following written out step by step (the textbook form this module's
+    /// table-driven one must equal): every border, all points, and the marks left behind.
+    fn reference(data: &mut [u8], w: usize, h: usize, stride: usize) -> Vec<(bool, Vec<[i32; 2]>)> {
+        let offs: [isize; 8] = std::array::from_fn(|k| DY[k] * stride as isize + DX[k]);
+        let step = |i: usize, s: usize| (i as isize + offs[s]) as usize;
+        let mut all = vec![];
+        for y in 1..=h {
+            for x in 1..=w {
+                let i0 = y * stride + x;
+                let p = data[i0];
+                let is_hole = if p == 1 && data[i0 - 1] == 0 {
+                    false
+                } else if p != 0 && p <= 2 && data[i0 + 1] == 0 {
+                    true
+                } else {
+                    continue;
+                };
+                let (mut px, mut py) = (x as i32 - 1, y as i32 - 1);
+                let mut pts = vec![];
+                let s_end = if is_hole { 0 } else { 4 };
+                let mut s = s_end;
+                let mut i1;
+                loop {
+                    s = (s + 7) & 7;
+                    i1 = step(i0, s);
+                    if data[i1] != 0 || s == s_end {
+                        break;
+                    }
+                }
+                if data[i1] == 0 {
+                    data[i0] = 3;
+                    all.push((is_hole, vec![[px, py]]));
+                    continue;
+                }
+                let mut i3 = i0;
+                loop {
+                    let s_end = s;
+                    let mut i4;
+                    loop {
+                        s = (s + 1) & 7;
+                        i4 = step(i3, s);
+                        if data[i4] != 0 {
+                            break;
+                        }
+                    }
+                    if s.wrapping_sub(1) < s_end {
+                        data[i3] = 3;
+                    } else if data[i3] == 1 {
+                        data[i3] = 2;
+                    }
+                    pts.push([px, py]);
+                    if i4 == i0 && i3 == i1 {
+                        break;
+                    }
+                    i3 = i4;
+                    px += DX[s] as i32;
+                    py += DY[s] as i32;
+                    s = (s + 4) & 7;
+                }
+                all.push((is_hole, pts));
+            }
+        }
+        all
+    }
+
+    fn lcg(seed: &mut u64) -> u64 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        *seed >> 33
+    }
+
+    fn padded(img: &[&str]) -> (Vec<u8>, usize, usize, usize) {
+        let (h, w) = (img.len(), img[0].len());
         let stride = w + 2;
         let mut data = vec![0u8; stride * (h + 2)];
         for (y, r) in img.iter().enumerate() {
@@ -199,33 +512,113 @@ mod tests {
                 data[(y + 1) * stride + x + 1] = (ch == b'#') as u8;
             }
         }
+        (data, w, h, stride)
+    }
+
+    fn run(data: &mut [u8], w: usize, h: usize, stride: usize, f: &BorderFilter) -> Contours {
         let mut c = Contours::default();
         c.find(
             BinaryImage {
-                data: &mut data,
+                data,
                 width: w,
                 height: h,
                 stride,
             },
-            min,
-            1000,
+            f,
         );
         c
     }
 
+    const ALL: BorderFilter = BorderFilter {
+        min_len: 1,
+        max_len: 1 << 20,
+        holes: true,
+        slack: f32::INFINITY,
+    };
+
+    #[test]
+    fn equals_the_textbook_algorithm_on_random_images() {
+        let mut seed = 11;
+        // Odd sizes and tiny ones exercise the word scan's row ends and the zero frame.
+        for (w, h) in [(61, 37), (1, 1), (2, 5), (7, 3), (9, 9), (64, 2), (130, 17)] {
+            let stride = w + 2;
+            for density in [2u64, 4, 5, 6, 8] {
+                let mut img = vec![0u8; stride * (h + 2)];
+                for y in 1..=h {
+                    for x in 1..=w {
+                        img[y * stride + x] = (lcg(&mut seed) % 10 < density) as u8;
+                    }
+                }
+                let mut a = img.clone();
+                let want = reference(&mut a, w, h, stride);
+                let mut b = img.clone();
+                let c = run(&mut b, w, h, stride, &ALL);
+                let got: Vec<(bool, Vec<[i32; 2]>)> = c
+                    .contours
+                    .iter()
+                    .map(|k| (k.hole, c.points[k.range.clone()].to_vec()))
+                    .collect();
+                assert_eq!(got, want, "{w}x{h} density {density}");
+                assert_eq!(a, b, "marks, {w}x{h} density {density}");
+            }
+        }
+    }
+
+    #[test]
+    fn filter_keeps_outer_borders_of_the_right_length_and_shape() {
+        let mut seed = 3;
+        let (w, h) = (80, 50);
+        let stride = w + 2;
+        let mut img = vec![0u8; stride * (h + 2)];
+        for y in 1..=h {
+            for x in 1..=w {
+                img[y * stride + x] = (lcg(&mut seed) % 10 < 4) as u8;
+            }
+        }
+        let want = reference(&mut img.clone(), w, h, stride);
+        let f = BorderFilter {
+            min_len: 6,
+            max_len: 40,
+            holes: false,
+            slack: 1.25,
+        };
+        let c = run(&mut img.clone(), w, h, stride, &f);
+        let got: Vec<Vec<[i32; 2]>> = c
+            .contours
+            .iter()
+            .map(|k| c.points[k.range.clone()].to_vec())
+            .collect();
+        let expect: Vec<Vec<[i32; 2]>> = want
+            .into_iter()
+            .filter(|(hole, p)| {
+                let bw = p.iter().map(|q| q[0]).max().unwrap()
+                    - p.iter().map(|q| q[0]).min().unwrap()
+                    + 1;
+                let bh = p.iter().map(|q| q[1]).max().unwrap()
+                    - p.iter().map(|q| q[1]).min().unwrap()
+                    + 1;
+                !hole
+                    && (6..=40).contains(&p.len())
+                    && p.len() as f32 <= 1.25 * (2 * (bw + bh)) as f32
+            })
+            .map(|(_, p)| p)
+            .collect();
+        assert!(expect.len() > 5, "{}", expect.len());
+        assert_eq!(got, expect);
+    }
+
     #[test]
     fn square_ring_has_outer_and_hole_border() {
-        let c = run(
-            &["......", ".####.", ".#..#.", ".#..#.", ".####.", "......"],
-            1,
-        );
+        let (mut d, w, h, s) =
+            padded(&["......", ".####.", ".#..#.", ".#..#.", ".####.", "......"]);
+        let c = run(&mut d, w, h, s, &ALL);
         assert_eq!(c.contours.len(), 2);
         let outer = &c.points[c.contours[0].range.clone()];
         // Outer border of a 4x4 ring: its 12 border pixels, starting top-left.
         assert_eq!(outer.len(), 12);
         assert!(!c.contours[0].hole && c.contours[1].hole);
         assert_eq!(outer[0], [1, 1]);
-        // Traced counter-clockwise on screen? OpenCV's outer borders go down first (y grows).
+        // OpenCV's outer borders go down first (y grows).
         assert_eq!(outer[1], [1, 2]);
         let hole = &c.points[c.contours[1].range.clone()];
         assert_eq!(hole.len(), 8);
@@ -233,12 +626,33 @@ mod tests {
 
     #[test]
     fn filled_square_touching_the_image_edge_and_single_pixels() {
-        let c = run(&["###", "###", "..#"], 1);
+        let (mut d, w, h, s) = padded(&["###", "###", "..#"]);
+        let c = run(&mut d, w, h, s, &ALL);
         assert_eq!(c.contours.len(), 1);
         assert_eq!(c.points.len(), 7);
-        let c = run(&["#.#", "...", ".#."], 1);
-        assert_eq!(c.contours.len(), 3);
-        let c = run(&["#.#", "...", ".#."], 2);
+        let (mut d, w, h, s) = padded(&["#.#", "...", ".#."]);
+        assert_eq!(run(&mut d, w, h, s, &ALL).contours.len(), 3);
+        let (mut d, w, h, s) = padded(&["#.#", "...", ".#."]);
+        let two = BorderFilter { min_len: 2, ..ALL };
+        assert!(run(&mut d, w, h, s, &two).contours.is_empty());
+    }
+
+    #[test]
+    fn simd_start_test_equals_scalar() {
+        let mut seed = 17;
+        for _ in 0..2000 {
+            let c: Vec<u8> = (0..16).map(|_| (lcg(&mut seed) % 4) as u8).collect();
+            let n: Vec<u8> = (0..16)
+                .map(|_| lcg(&mut seed) as u8 & [0, 8, 16, 24, 255][lcg(&mut seed) as usize % 5])
+                .collect();
+            assert_eq!(scan::simd(&c, &n), scan::scalar(&c, &n), "{c:?} {n:?}");
+        }
+    }
+
+    #[test]
+    fn a_bad_buffer_gives_no_contours() {
+        let mut d = vec![1u8; 10];
+        let c = run(&mut d, 5, 5, 7, &ALL);
         assert!(c.contours.is_empty());
     }
 }

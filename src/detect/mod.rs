@@ -2,9 +2,9 @@
 //!
 //! ```text
 //! ImageView ─► [decimate: 2×2 mean, for the wide windows] ─► threshold (adaptive mean, one
-//!              pass per window) ─► components (run-length union–find, outer borders of the
-//!              components whose box can hold a marker; `contours`, every border, when
-//!              inverted markers are wanted) ─► quads (polygon fit, convex, 4 corners)
+//!              pass per window) ─► contours (Suzuki border following; the outer borders, or
+//!              also the holes for inverted markers, that could be a quad) ─► quads (polygon
+//!              fit, convex, 4 corners)
 //!           ─► decode (cells through the homography at full resolution, Otsu, border test,
 //!              dictionary lookup) ─► overlaps resolved ─► refine (line fit, full resolution)
 //! ```
@@ -15,7 +15,6 @@
 //! rotation returned by `Dictionary::identify` applied as OpenCV does
 //! (`std::rotate(begin, begin + 4 - r, end)`).
 
-pub mod components;
 pub mod contours;
 pub mod decimate;
 pub mod decode;
@@ -28,8 +27,7 @@ pub use params::{CornerRefinement, DetectorParams};
 
 use crate::dictionary::Dictionary;
 use crate::image::ImageView;
-use components::Components;
-use contours::Contours;
+use contours::{BorderFilter, Contours};
 use decode::{DecodeParams, Decoded};
 use quads::{Candidate, QuadLimits, Quads};
 use std::time::{Duration, Instant};
@@ -80,7 +78,6 @@ pub struct Detector {
     /// `dicts` indices ordered by marker size, so cells are sampled once per size.
     threshold: Threshold,
     threshold_half: Threshold,
-    components: Components,
     /// The half-resolution frame of the candidate search.
     half: Vec<u8>,
     contours: Contours,
@@ -123,7 +120,6 @@ impl Detector {
             params,
             threshold: Threshold::default(),
             threshold_half: Threshold::default(),
-            components: Components::default(),
             half: Vec::new(),
             contours: Contours::default(),
             quads: Quads::default(),
@@ -210,18 +206,14 @@ impl Detector {
                 self.pool.as_ref(),
             );
             let t1 = Instant::now();
-            if p.detect_inverted_marker {
-                // Inverted markers' edges are hole borders: follow every border.
-                self.contours.find(bin, min_l, max_l);
-            } else {
-                self.components.find(
-                    bin,
-                    min_l,
-                    max_l,
-                    components::DEFAULT_SLACK,
-                    &mut self.contours,
-                );
-            }
+            // A dark-bordered marker's edge is an outer border, an inverted one's a hole.
+            let filter = BorderFilter {
+                min_len: min_l,
+                max_len: max_l,
+                holes: p.detect_inverted_marker,
+                slack: contours::DEFAULT_SLACK,
+            };
+            self.contours.find(bin, &filter);
             let t2 = Instant::now();
             let first = self.candidates.len();
             self.quads

@@ -194,14 +194,12 @@ mod tests {
     #[test]
     fn square_becomes_clockwise_candidate() {
         let pts = square_contour(10, 20, 30);
-        #[allow(clippy::single_range_in_vec_init)] // a list of contours, here with one
-        let c = Contours {
-            contours: vec![Contour {
-                range: 0..pts.len(),
-                hole: false,
-            }],
-            points: pts,
-        };
+        let mut c = Contours::default();
+        c.contours.push(Contour {
+            range: 0..pts.len(),
+            hole: false,
+        });
+        c.points = pts;
         let lim = QuadLimits {
             accuracy_rate: 0.03,
             min_corner_distance_rate: 0.05,
