@@ -166,6 +166,7 @@ pub struct DetectorSection {
     pub adaptive_thresh_win_size_max: Option<usize>,
     pub adaptive_thresh_win_size_step: Option<usize>,
     pub adaptive_thresh_constant: Option<f64>,
+    pub half_resolution_min_window: Option<usize>,
     pub min_marker_perimeter_rate: Option<f64>,
     pub error_correction_rate: Option<f64>,
     pub detect_inverted_marker: Option<bool>,
@@ -384,6 +385,9 @@ impl Config {
         }
         if let Some(v) = d.adaptive_thresh_constant {
             p.adaptive_thresh_constant = v;
+        }
+        if let Some(v) = d.half_resolution_min_window {
+            p.half_resolution_min_window = v;
         }
         if let Some(v) = d.min_marker_perimeter_rate {
             p.min_marker_perimeter_rate = v;

@@ -21,10 +21,17 @@ pub enum CornerRefinement {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DetectorParams {
     /// Smallest adaptive-threshold window (odd, ≥ 3). The image is thresholded once per window
-    /// size from min to max in `step` increments, OpenCV's 3, 13, 23 by default. Measured on the
-    /// AprilTag photos (25 + 12 + 10 tags) a single window loses tags that another finds (15 px:
-    /// 13 / 11 / 9 tags, 21 px: 19 / 10 / 7, OpenCV: 15 / 12 / 9, these three windows: 22 / 13 /
-    /// 11), so the three passes stay; each pass is cheap (box sums, see `threshold`).
+    /// size from min to max in `step` increments (OpenCV: 3, 13, 23). Here 5, 15, 25, with only
+    /// the 5 px window at full resolution (see `half_resolution_min_window`): one full-resolution
+    /// pass is what makes this detector five times faster than OpenCV. Measured (recall on the
+    /// rendered sets of 500 DICT_4X4_50 markers at 640x480 / 200 DICT_6X6_250 at 1280x720, in
+    /// brackets markers under 30 px; GT tags found on the three AprilTag photos):
+    /// these defaults 0.972 (0.908) / 0.940 (0.774), 38 tags; OpenCV 0.954 (0.850) / 0.940
+    /// (0.774), 36; OpenCV's windows with 3 and 13 at full resolution 0.976 (0.922) / 0.950
+    /// (0.811), 40, for about 1.4× the time; 3 full + 13, 23 half 0.970 / 0.935 (below OpenCV);
+    /// a 7 px full-resolution window 0.964 (0.882), 34 tags. The full-resolution window decides
+    /// the small markers; extra half-resolution windows (5, 11, 17, 23 or 5, 13, 21, 29) change
+    /// nothing on these sets.
     pub adaptive_thresh_win_size_min: usize,
     /// Largest adaptive-threshold window (odd, ≤ 255; box sums are kept in 16 bits).
     pub adaptive_thresh_win_size_max: usize,
@@ -35,11 +42,9 @@ pub struct DetectorParams {
     /// Threshold windows at least this wide (px) search for candidates on the half-resolution
     /// (2×2 mean) frame with a window of half the size, a quarter of the pixels to label; their
     /// corners are mapped back, and bits and refined corners are always read at full
-    /// resolution. Small windows find small markers and need full resolution: measured on 500
-    /// DICT_4X4_50 markers at 640x480 and 200 DICT_6X6_250 at 1280x720, all three default
-    /// windows at half resolution find 458 / 173 (markers < 30 px: 112 / 27), only 13 and 23
-    /// there 484 / 187, only 23 there (this default, 17) 488 / 190 (141 / 43), none there
-    /// (`usize::MAX`) 486 / 191 (140 / 44), for about 1.25× the time of this default.
+    /// resolution. Small windows find small markers and need full resolution: every window at
+    /// half resolution loses a third of the markers under 30 px (a small marker's one-cell
+    /// quiet zone blurs into the clutter at half resolution). See the window sizes above.
     pub half_resolution_min_window: usize,
     /// Minimum contour length as a fraction of the larger image side (OpenCV: 0.03).
     pub min_marker_perimeter_rate: f64,
@@ -58,7 +63,9 @@ pub struct DetectorParams {
     /// Width of the marker border in cells (OpenCV: 1).
     pub marker_border_bits: usize,
     /// Samples per cell side when reading bits (the cell is read through the homography at
-    /// `n × n` points, no warped image is built). OpenCV warps 4 px per cell.
+    /// `n × n` points, no warped image is built). OpenCV warps 4 px per cell. Measured on the
+    /// rendered sets and the AprilTag photos: 2 finds exactly what 3 does (and no marker on 50
+    /// rendered marker-free clutter images in three dictionaries), at 4/9 of the samples.
     pub perspective_remove_pixel_per_cell: usize,
     /// Fraction of the cell ignored on each side when reading it (OpenCV: 0.13).
     pub perspective_remove_ignored_margin_per_cell: f64,
@@ -90,11 +97,11 @@ pub struct DetectorParams {
 impl Default for DetectorParams {
     fn default() -> Self {
         Self {
-            adaptive_thresh_win_size_min: 3,
-            adaptive_thresh_win_size_max: 23,
+            adaptive_thresh_win_size_min: 5,
+            adaptive_thresh_win_size_max: 25,
             adaptive_thresh_win_size_step: 10,
             adaptive_thresh_constant: 7.0,
-            half_resolution_min_window: 17,
+            half_resolution_min_window: 15,
             min_marker_perimeter_rate: 0.03,
             max_marker_perimeter_rate: 4.0,
             polygonal_approx_accuracy_rate: 0.03,
@@ -102,7 +109,7 @@ impl Default for DetectorParams {
             min_distance_to_border: 3,
             min_marker_distance_rate: 0.125,
             marker_border_bits: 1,
-            perspective_remove_pixel_per_cell: 3,
+            perspective_remove_pixel_per_cell: 2,
             perspective_remove_ignored_margin_per_cell: 0.2,
             max_erroneous_bits_in_border_rate: 0.04,
             min_otsu_std_dev: 5.0,

@@ -6,7 +6,7 @@
 //! and for bilinear interpolation between pixel centres). Points near the corners are skipped,
 //! because there the other side's edge bends the profile; that is also why this beats a
 //! corner-window method like `cornerSubPix` on blurred images. Two rounds are run (the second
-//! with the normals of the first lines); a corner that would move implausibly far keeps its
+//! with the normals of the first lines and a narrower profile); a corner that would move implausibly far keeps its
 //! previous position.
 
 use crate::image::ImageView;
@@ -24,14 +24,22 @@ pub fn refine_corners(
     dark_inside: bool,
 ) -> [[f32; 2]; 4] {
     let mut c = *corners;
-    for _ in 0..2 {
+    for round in 0..2 {
         let side = (0..4)
             .map(|i| dist(c[i], c[(i + 1) % 4]))
             .fold(f32::INFINITY, f32::min);
         let cell = side / cells.max(1) as f32;
         let mut lines = [None; 4];
         for (i, line) in lines.iter_mut().enumerate() {
-            *line = fit_side(img, c[i], c[(i + 1) % 4], centroid(&c), cell, dark_inside);
+            *line = fit_side(
+                img,
+                c[i],
+                c[(i + 1) % 4],
+                centroid(&c),
+                cell,
+                dark_inside,
+                round,
+            );
         }
         let mut next = c;
         for i in 0..4 {
@@ -60,6 +68,7 @@ fn fit_side(
     center: [f32; 2],
     cell: f32,
     dark_inside: bool,
+    round: usize,
 ) -> Option<Line> {
     let len = dist(a, b);
     if len < 3.0 || !len.is_finite() {
@@ -74,6 +83,10 @@ fn fit_side(
     // Search half-width: enough for a pixel of error, never into the data cells or past the
     // quiet zone of a small marker.
     let range = (0.45 * cell).clamp(1.0, 3.0);
+    // The second round starts within a fraction of a pixel of the edge: a narrower profile
+    // is enough, and it keeps a neighbouring edge out (measured on the rendered sets: corner
+    // RMS 0.145 → 0.118 px at 640x480, 0.155 → 0.150 px at 1280x720, same recall).
+    let range = if round > 0 { range.min(1.5) } else { range };
     let steps = ((range / 0.25).round() as usize).clamp(4, 12);
     let ds = range / steps as f32;
     // Stay clear of the corners by a cell (and at least 2 px).
