@@ -144,7 +144,8 @@ fn neighbour_bytes(data: &[u8], w: usize, h: usize, stride: usize, out: &mut Vec
 
 impl Contours {
     /// Follow every border of `bin` and keep those `filter` accepts. `bin`'s values must be 0
-    /// and 1; its frame is cleared.
+    /// and 1 (as [`super::threshold::Threshold`] writes them; other values give wrong borders,
+    /// never a panic); its frame is cleared.
     pub fn find(&mut self, bin: BinaryImage<'_>, filter: &BorderFilter) {
         self.points.clear();
         self.contours.clear();
@@ -155,10 +156,6 @@ impl Contours {
         }
         let data = &mut data[..stride * (h + 2)];
         zero_frame(data, w, h, stride);
-        // Any non-zero value counts as dark.
-        for v in data.iter_mut() {
-            *v = (*v != 0) as u8;
-        }
         neighbour_bytes(data, w, h, stride, &mut self.neighbours);
         self.follower.set_stride(stride);
         for y in 1..=h {

@@ -144,14 +144,21 @@ fn approx_closed(
         let (p, q) = (pts[s], pts[e]);
         let (dx, dy) = ((q[0] - p[0]) as f64, (q[1] - p[1]) as f64);
         let norm2 = dx * dx + dy * dy;
+        // The farthest point strictly between s and e (wrapping at the end: two ranges, no
+        // division per point). Distances are compared before dividing by the constant |pq|²;
+        // all values are integers, exact in f64.
         let mut best = 0.0f64;
         let mut bi = s;
-        for k in 1..len {
-            let i = (s + k) % n;
+        let (first, second) = if s < e {
+            (s + 1..e, 0..0)
+        } else {
+            (s + 1..n, 0..e)
+        };
+        for i in first.chain(second) {
             let (rx, ry) = ((pts[i][0] - p[0]) as f64, (pts[i][1] - p[1]) as f64);
             let d = if norm2 > 0.0 {
                 let c = rx * dy - ry * dx;
-                c * c / norm2
+                c * c
             } else {
                 rx * rx + ry * ry
             };
@@ -159,6 +166,9 @@ fn approx_closed(
                 best = d;
                 bi = i;
             }
+        }
+        if norm2 > 0.0 {
+            best /= norm2;
         }
         if best > eps2 {
             push(bi, &mut count)?;
