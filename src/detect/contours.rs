@@ -52,15 +52,16 @@ pub struct BorderFilter {
     /// Also keep hole borders (where an inverted marker's edge is).
     pub holes: bool,
     /// Keep a border only if it has at most `slack · 2(bw + bh)` points, `bw × bh` its bounding
-    /// box: an 8-connected closed border around a convex region has at most `2(bw + bh)`, so a
-    /// longer one is far from convex and cannot give a quad. Measured on the rendered 640x480 and
-    /// 1280x720 sets: 1.0, 1.25 and no limit find the same markers; [`DEFAULT_SLACK`] leaves
-    /// room for ragged edges.
+    /// box: the border of a convex region is four monotone chains, each step of which moves at
+    /// least one pixel across or down the box, so it has at most `2(bw + bh)` points; a longer
+    /// one is far from convex and cannot give a quad. [`DEFAULT_SLACK`] is 1: measured on the
+    /// rendered 640x480 and 1280x720 sets and the AprilTag photos, 1.0 and 1.25 give the same
+    /// detections, and 1.0 passes a fifth fewer contours to the quad fit.
     pub slack: f32,
 }
 
 /// See [`BorderFilter::slack`].
-pub const DEFAULT_SLACK: f32 = 1.25;
+pub const DEFAULT_SLACK: f32 = 1.0;
 
 /// 8-neighbourhood, counter-clockwise on screen starting east (OpenCV's `CodeDeltas`).
 const DX: [isize; 8] = [1, 1, 0, -1, -1, -1, 0, 1];
