@@ -1,11 +1,16 @@
-//! Adaptive mean threshold, one cheap pass per window size.
+//! Adaptive mean threshold, one streaming pass per window size.
 //!
 //! A pixel is *dark* (1) when it is at least `C` below the rounded mean of the `win × win` box
-//! around it, borders replicated: OpenCV's `adaptiveThreshold(MEAN_C, THRESH_BINARY_INV)`. An
-//! integral image of the border-replicated frame is built once per frame ([`Threshold::prepare`],
-//! rows added with SIMD); every window then costs four loads and a compare per pixel, in `f32`
-//! lanes that are exact for these integers (all < 2^24). The output is a binary image padded
-//! with a frame of zeros, which is what border following wants (no bounds checks).
+//! around it, borders replicated: OpenCV's `adaptiveThreshold(MEAN_C, THRESH_BINARY_INV)`. The
+//! box sum is separable: per-column sums of the `win` rows around the output row are kept and
+//! moved down one row at a time (add the entering row, subtract the leaving one, rows clamped),
+//! then `win` neighbouring column sums are added per pixel (columns clamped by padding the
+//! column-sum row with replicated entries). Everything lives in one row of `u16` per band, so
+//! the stage reads the frame once per window and stays in L1, instead of writing and re-reading a
+//! frame-sized `u32` integral image. For windows up to 15 the whole sum fits `u16`
+//! (15²·255 = 57375), so 8–16 lanes per vector; wider windows (column sums still fit `u16`,
+//! 255·255) add them up with a `u32` running prefix. The output is a binary image padded with a
+//! frame of zeros, which is what border following wants (no bounds checks).
 
 use crate::image::ImageView;
 
@@ -18,56 +23,35 @@ pub struct BinaryImage<'a> {
     pub stride: usize,
 }
 
-/// Reusable buffers of the threshold stage.
+/// Largest box radius: windows are clamped to 255 pixels.
+const MAX_R: usize = 127;
+/// Largest radius whose box sums fit `u16` (15² · 255 + slack < 65536).
+const MAX_R16: usize = 7;
+/// Most row bands run in parallel.
+const MAX_BANDS: usize = 16;
+
+/// Reusable buffers of the threshold stage (no allocation per call once they have grown to a
+/// frame size, window and thread count).
 #[derive(Default)]
 pub struct Threshold {
-    /// Integral image of the frame padded by `pad` replicated pixels on every side, with a
-    /// leading zero row and column: `(h + 2 pad + 1) × (w + 2 pad + 1)`, wrapping `u32`.
-    ii: Vec<u32>,
-    row: Vec<u32>,
-    pad: usize,
+    /// Per band: the column sums, padded by `r` replicated entries on each side.
+    cols: Vec<u16>,
+    /// Per band, wide windows only: running prefix of the column sums.
+    prefix: Vec<u32>,
     bin: Vec<u8>,
     width: usize,
     height: usize,
 }
 
 impl Threshold {
-    /// Build the integral image of `img` for windows up to `max_win`.
+    /// Size the buffers for `img` and windows up to `max_win` (optional: [`Threshold::run`]
+    /// grows them as needed; calling this once per frame just moves the one-time allocation out
+    /// of the first window).
     pub fn prepare(&mut self, img: ImageView<'_>, max_win: usize) {
-        let (w, h) = (img.width(), img.height());
-        let pad = (max_win | 1).clamp(3, 255) / 2;
-        let (pw, ph) = (w + 2 * pad, h + 2 * pad);
-        let iw = pw + 1;
-        self.pad = pad;
-        // Every entry but the zero first row and column is rewritten below, so a buffer of the
-        // right size is reused as it is (no clearing per frame).
-        if self.ii.len() != iw * (ph + 1) {
-            self.ii.clear();
-            self.ii.resize(iw * (ph + 1), 0);
-        }
-        self.row.clear();
-        self.row.resize(iw, 0);
-        for py in 0..ph {
-            let src = img.row(py.saturating_sub(pad).min(h - 1));
-            let mut acc = 0u32;
-            let row = &mut self.row[1..];
-            let (left, rest) = row.split_at_mut(pad);
-            let (mid, right) = rest.split_at_mut(w);
-            for v in left.iter_mut() {
-                acc = acc.wrapping_add(src[0] as u32);
-                *v = acc;
-            }
-            for (v, &p) in mid.iter_mut().zip(src) {
-                acc = acc.wrapping_add(p as u32);
-                *v = acc;
-            }
-            for v in right.iter_mut() {
-                acc = acc.wrapping_add(src[w - 1] as u32);
-                *v = acc;
-            }
-            let (above, below) = self.ii.split_at_mut((py + 1) * iw);
-            add_rows(&mut below[..iw], &above[py * iw..], &self.row);
-        }
+        self.reserve(img.width(), img.height(), radius(max_win), MAX_BANDS);
+    }
+
+    fn reserve(&mut self, w: usize, h: usize, r: usize, bands: usize) {
         let stride = w + 2;
         if self.width != w || self.height != h || self.bin.len() != stride * (h + 2) {
             self.bin.clear();
@@ -75,11 +59,22 @@ impl Threshold {
             self.width = w;
             self.height = h;
         }
+        let cols = bands * (w + 2 * r);
+        if self.cols.len() < cols {
+            self.cols.resize(cols, 0);
+        }
+        let prefix = if r > MAX_R16 {
+            bands * (w + 2 * r + 1)
+        } else {
+            0
+        };
+        if self.prefix.len() < prefix {
+            self.prefix.resize(prefix, 0);
+        }
     }
 
-    /// Threshold the prepared frame with a `win`-pixel box (odd, ≤ the `max_win` of
-    /// [`Threshold::prepare`]) and constant `c`; with a pool, row bands run in parallel (the
-    /// result does not depend on it).
+    /// Threshold `img` with a `win`-pixel box (odd; clamped to 255) and constant `c`; with a
+    /// pool, row bands run in parallel (the result does not depend on it).
     pub fn run(
         &mut self,
         img: ImageView<'_>,
@@ -88,41 +83,46 @@ impl Threshold {
         pool: Option<&rayon::ThreadPool>,
     ) -> BinaryImage<'_> {
         let (w, h) = (img.width(), img.height());
-        if w != self.width
-            || h != self.height
-            || self.pad < win / 2
-            || self.ii.len() < (w + 2 * self.pad + 1) * (h + 2 * self.pad + 1)
-        {
-            self.prepare(img, win);
-        }
-        let stride = w + 2;
-        let r = ((win | 1) / 2).min(self.pad);
-        let area = ((2 * r + 1) * (2 * r + 1)) as f32;
-        // dark ⇔ p ≤ round(sum / area) − c ⇔ p·area + ⌈c⌉·area − (area − 1)/2 ≤ sum (exact).
-        let k = c.ceil() as f32 * area - (area - 1.0) / 2.0;
-        let box_ = BoxParams {
-            ii: &self.ii,
-            iw: w + 2 * self.pad + 1,
-            pad: self.pad,
-            r,
-            area,
-            k,
-        };
-        let interior = &mut self.bin[stride..stride * (h + 1)];
+        let r = radius(win);
         let nbands = pool
-            .map_or(1, |p| p.current_num_threads().clamp(1, 16))
+            .map_or(1, |p| p.current_num_threads().clamp(1, MAX_BANDS))
             .min(h.max(1));
+        let nbands = if pool.is_some() && nbands > 1 && h >= 2 * nbands {
+            nbands
+        } else {
+            1
+        };
+        self.reserve(w, h, r, nbands);
+        let stride = w + 2;
+        let cmp = Compare::new(r, c);
+        let rows_per = h.div_ceil(nbands);
+        let pw = w + 2 * r;
+        let interior = &mut self.bin[stride..stride * (h + 1)];
+        let bands = interior
+            .chunks_mut(rows_per * stride)
+            .zip(self.cols.chunks_mut(pw))
+            .zip(
+                self.prefix
+                    .chunks_mut(pw + 1)
+                    .chain(std::iter::repeat_with(|| -> &mut [u32] { &mut [] })),
+            )
+            .enumerate();
+        let job = move |band: usize, out: &mut [u8], cols: &mut [u16], prefix: &mut [u32]| {
+            let y0 = band * rows_per;
+            let n = out.len() / stride;
+            rows(img, y0, n, r, cmp, &mut cols[..pw], prefix, out, stride);
+        };
         match pool {
-            Some(pool) if nbands > 1 && h >= 2 * nbands => {
-                let rows_per = h.div_ceil(nbands);
-                let b = &box_;
-                pool.scope(|s| {
-                    for (band, chunk) in interior.chunks_mut(rows_per * stride).enumerate() {
-                        s.spawn(move |_| b.rows(img, band * rows_per, chunk, stride));
-                    }
-                });
+            Some(pool) if nbands > 1 => pool.scope(|s| {
+                for (band, ((out, cols), prefix)) in bands {
+                    s.spawn(move |_| job(band, out, cols, prefix));
+                }
+            }),
+            _ => {
+                for (band, ((out, cols), prefix)) in bands {
+                    job(band, out, cols, prefix);
+                }
             }
-            _ => box_.rows(img, 0, interior, stride),
         }
         BinaryImage {
             data: &mut self.bin,
@@ -133,113 +133,241 @@ impl Threshold {
     }
 }
 
-struct BoxParams<'a> {
-    ii: &'a [u32],
-    iw: usize,
-    pad: usize,
+/// Box radius of a `win`-pixel window (even sizes behave as the next odd one below; ≤ 255).
+fn radius(win: usize) -> usize {
+    (win / 2).min(MAX_R)
+}
+
+/// The exact integer form of `p ≤ round(sum / area) − c`:
+/// `p·area + k ≤ sum` with `k = ⌈c⌉·area − (area − 1)/2` (p and the rounded mean are
+/// integers, and `round(s/a) ≥ q ⇔ s + (a − 1)/2 ≥ q·a`). Without signed lanes it is evaluated
+/// as `p·area ⊕ k⁺ ≤ sum ⊕ k⁻` with saturating adds, `k⁺ = max(k, 0)`, `k⁻ = max(−k, 0)`:
+/// only one of them is non-zero, and a saturated side decides the compare the same way as the
+/// exact value because every box sum stays below the lanes' maximum.
+#[derive(Clone, Copy)]
+struct Compare {
+    area: u32,
+    kpos: u32,
+    kneg: u32,
+}
+
+impl Compare {
+    fn new(r: usize, c: f64) -> Self {
+        let area = ((2 * r + 1) * (2 * r + 1)) as u32;
+        if c.is_nan() {
+            // No pixel is dark (the comparison with NaN is false).
+            return Self {
+                area,
+                kpos: u32::MAX,
+                kneg: 0,
+            };
+        }
+        // |⌈c⌉| beyond 2^32 decides every pixel just as 2^32 does (sums < 2^24).
+        let cc = c.ceil().clamp(-4294967296.0, 4294967296.0) as i64;
+        let k = cc * area as i64 - (area as i64 - 1) / 2;
+        let sat = |v: i64| v.clamp(0, u32::MAX as i64) as u32;
+        Self {
+            area,
+            kpos: sat(k),
+            kneg: sat(-k),
+        }
+    }
+
+    /// The `u16` form (only for radius ≤ [`MAX_R16`], where `p·area` and every sum fit).
+    fn narrow(self) -> [u16; 3] {
+        let n = |v: u32| v.min(u16::MAX as u32) as u16;
+        [self.area as u16, n(self.kpos), n(self.kneg)]
+    }
+}
+
+/// Threshold image rows `y0..y0 + n` into `out` (whole padded rows of `stride`, starting at
+/// padded row `y0 + 1`). `cols` is this band's padded column-sum row (`w + 2r`), `prefix` its
+/// `u32` prefix row (`w + 2r + 1`, wide windows only).
+#[allow(clippy::too_many_arguments)]
+fn rows(
+    img: ImageView<'_>,
+    y0: usize,
+    n: usize,
     r: usize,
-    area: f32,
-    k: f32,
-}
-
-impl BoxParams<'_> {
-    /// Threshold image rows `y0..` into `out` (whole padded rows, starting at row `y0 + 1`).
-    fn rows(&self, img: ImageView<'_>, y0: usize, out: &mut [u8], stride: usize) {
-        let w = img.width();
-        let (pad, r, iw) = (self.pad, self.r, self.iw);
-        for (dy, o) in out.chunks_mut(stride).enumerate() {
-            let y = y0 + dy;
-            if y >= img.height() || o.len() < w + 1 {
-                break;
-            }
-            let top = &self.ii[(y + pad - r) * iw..][..iw];
-            let bot = &self.ii[(y + pad + r + 1) * iw..][..iw];
-            let (lo, hi) = (pad - r, pad + r + 1);
-            compare_row(
-                img.row(y),
-                [
-                    &bot[hi..hi + w],
-                    &bot[lo..lo + w],
-                    &top[hi..hi + w],
-                    &top[lo..lo + w],
-                ],
-                self.area,
-                self.k,
-                &mut o[1..w + 1],
-            );
+    cmp: Compare,
+    cols: &mut [u16],
+    prefix: &mut [u32],
+    out: &mut [u8],
+    stride: usize,
+) {
+    let (w, h) = (img.width(), img.height());
+    let last = h - 1;
+    let mid = &mut cols[r..r + w];
+    mid.fill(0);
+    for d in 0..2 * r + 1 {
+        let src = img.row((y0 + d).saturating_sub(r).min(last));
+        for (s, &p) in mid.iter_mut().zip(src) {
+            *s += p as u16;
+        }
+    }
+    for (dy, o) in out.chunks_mut(stride).take(n).enumerate() {
+        let y = y0 + dy;
+        if dy > 0 {
+            let enter = img.row((y + r).min(last));
+            let leave = img.row((y - 1).saturating_sub(r));
+            slide(&mut cols[r..r + w], enter, leave);
+        }
+        let (first, end) = (cols[r], cols[r + w - 1]);
+        cols[..r].fill(first);
+        cols[r + w..].fill(end);
+        let (row, o) = (img.row(y), &mut o[1..w + 1]);
+        match r {
+            0 => narrow::<0>(cols, row, cmp, o),
+            1 => narrow::<1>(cols, row, cmp, o),
+            2 => narrow::<2>(cols, row, cmp, o),
+            3 => narrow::<3>(cols, row, cmp, o),
+            4 => narrow::<4>(cols, row, cmp, o),
+            5 => narrow::<5>(cols, row, cmp, o),
+            6 => narrow::<6>(cols, row, cmp, o),
+            7 => narrow::<7>(cols, row, cmp, o),
+            _ => wide(cols, prefix, 2 * r + 1, row, cmp, o),
         }
     }
 }
 
-/// `out[x] = 1` when `row[x]·area + k ≤ box sum` (dark against the rounded box mean).
+/// Move the column sums down one row: `cols[x] += enter[x] − leave[x]` (exact: every
+/// column sum is ≥ 0 and < 2^16 before and after).
 #[inline]
-fn compare_row(row: &[u8], s: [&[u32]; 4], area: f32, k: f32, out: &mut [u8]) {
-    let [a, b, c, d] = s;
-    let sums = a.iter().zip(b).zip(c.iter().zip(d));
-    for ((o, &p), ((&a, &b), (&c, &d))) in out.iter_mut().zip(row).zip(sums) {
-        let sum = a.wrapping_sub(b).wrapping_sub(c).wrapping_add(d) as i32 as f32;
-        *o = (p as f32 * area + k <= sum) as u8;
+fn slide(cols: &mut [u16], enter: &[u8], leave: &[u8]) {
+    for ((s, &a), &b) in cols.iter_mut().zip(enter).zip(leave) {
+        *s = s.wrapping_add(a as u16).wrapping_sub(b as u16);
     }
 }
 
-/// `out[x] = above[x] + row[x]` (wrapping), SIMD where the target has it.
-#[inline]
-pub(crate) fn add_rows(out: &mut [u32], above: &[u32], row: &[u32]) {
-    let n = out.len().min(above.len()).min(row.len());
-    let done = simd::add_rows(&mut out[..n], &above[..n], &row[..n]);
-    add_rows_scalar(&mut out[done..n], &above[done..n], &row[done..n]);
-}
+/// Lanes per block of the narrow horizontal pass.
+const LANES: usize = 16;
 
-/// Scalar reference of [`add_rows`] (also the tail of the SIMD path).
-pub(crate) fn add_rows_scalar(out: &mut [u32], above: &[u32], row: &[u32]) {
-    for ((o, &a), &r) in out.iter_mut().zip(above).zip(row) {
-        *o = a.wrapping_add(r);
+/// Horizontal box of `2R + 1` column sums and the compare, all in `u16`, in blocks of
+/// [`LANES`] pixels (the last block overlaps the one before; rows narrower than a block go
+/// through [`narrow_scalar`]). `cols` holds `w + 2R` padded column sums.
+#[inline]
+fn narrow<const R: usize>(cols: &[u16], row: &[u8], cmp: Compare, out: &mut [u8]) {
+    let w = row.len();
+    if w < LANES || !simd::AVAILABLE {
+        narrow_scalar::<R>(cols, row, cmp, out);
+        return;
+    }
+    let k = cmp.narrow();
+    let mut x = 0;
+    loop {
+        let x0 = x.min(w - LANES);
+        simd::block::<R>(
+            &cols[x0..x0 + 2 * R + LANES],
+            &row[x0..x0 + LANES],
+            k,
+            &mut out[x0..x0 + LANES],
+        );
+        x += LANES;
+        if x >= w {
+            break;
+        }
     }
 }
 
-/// Explicit SIMD row addition: SSE2 on x86_64 and NEON on aarch64 are part of the baseline of
-/// those targets, so they are chosen at compile time; elsewhere the scalar loop does it all.
-/// Each returns how many leading elements it processed.
+/// Scalar reference of [`narrow`] (and its path for narrow rows and targets without SIMD).
+fn narrow_scalar<const R: usize>(cols: &[u16], row: &[u8], cmp: Compare, out: &mut [u8]) {
+    let [area, kpos, kneg] = cmp.narrow();
+    for (x, (o, &p)) in out.iter_mut().zip(row).enumerate() {
+        let s = cols[x..x + 2 * R + 1]
+            .iter()
+            .fold(0u16, |a, &v| a.wrapping_add(v));
+        *o = ((p as u16 * area).saturating_add(kpos) <= s.saturating_add(kneg)) as u8;
+    }
+}
+
+/// Explicit SIMD for one block of [`narrow`]: LLVM vectorises the sums but scalarises the
+/// byte output of the compare, so it is written out. SSE2 on x86_64 and NEON on aarch64 are
+/// part of those targets' baselines (chosen at compile time); elsewhere the scalar path runs.
 mod simd {
+    use super::LANES;
+
+    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+    pub const AVAILABLE: bool = true;
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    pub const AVAILABLE: bool = false;
+
+    /// `out[i] = 1` when `row[i]·area ⊕ kpos ≤ (Σ_{j ≤ 2R} cols[i + j]) ⊕ kneg` for the
+    /// [`LANES`] pixels of the block (`⊕` = saturating add; `cols` holds `2R + LANES` sums).
     #[cfg(target_arch = "x86_64")]
-    pub fn add_rows(out: &mut [u32], above: &[u32], row: &[u32]) -> usize {
+    #[inline(always)]
+    pub fn block<const R: usize>(cols: &[u16], row: &[u8], k: [u16; 3], out: &mut [u8]) {
         use std::arch::x86_64::*;
-        let n = out.len().min(above.len()).min(row.len()) / 4 * 4;
-        let mut i = 0;
-        // SAFETY: SSE2 is always available on x86_64; every load/store is of 4 lanes at i with
-        // i + 4 <= n <= the length of all three slices.
+        assert!(cols.len() >= 2 * R + LANES && row.len() >= LANES && out.len() >= LANES);
+        // SAFETY: SSE2 is always available on x86_64; the loads read cols[j..j + 16] for
+        // j ≤ 2R and row[..16], the store writes out[..16], all in bounds by the assert.
         unsafe {
-            while i < n {
-                let a = _mm_loadu_si128(above.as_ptr().add(i) as *const __m128i);
-                let r = _mm_loadu_si128(row.as_ptr().add(i) as *const __m128i);
-                _mm_storeu_si128(out.as_mut_ptr().add(i) as *mut __m128i, _mm_add_epi32(a, r));
-                i += 4;
+            let c = cols.as_ptr();
+            let mut lo = _mm_loadu_si128(c as *const __m128i);
+            let mut hi = _mm_loadu_si128(c.add(8) as *const __m128i);
+            for j in 1..2 * R + 1 {
+                lo = _mm_add_epi16(lo, _mm_loadu_si128(c.add(j) as *const __m128i));
+                hi = _mm_add_epi16(hi, _mm_loadu_si128(c.add(j + 8) as *const __m128i));
             }
+            let [area, kpos, kneg] = k.map(|v| _mm_set1_epi16(v as i16));
+            let z = _mm_setzero_si128();
+            let px = _mm_loadu_si128(row.as_ptr() as *const __m128i);
+            let dark = |p: __m128i, s: __m128i| {
+                let a = _mm_adds_epu16(_mm_mullo_epi16(p, area), kpos);
+                let b = _mm_adds_epu16(s, kneg);
+                _mm_cmpeq_epi16(_mm_subs_epu16(a, b), z)
+            };
+            let dl = dark(_mm_unpacklo_epi8(px, z), lo);
+            let dh = dark(_mm_unpackhi_epi8(px, z), hi);
+            let res = _mm_and_si128(_mm_packs_epi16(dl, dh), _mm_set1_epi8(1));
+            _mm_storeu_si128(out.as_mut_ptr() as *mut __m128i, res);
         }
-        n
     }
 
     #[cfg(target_arch = "aarch64")]
-    pub fn add_rows(out: &mut [u32], above: &[u32], row: &[u32]) -> usize {
+    #[inline(always)]
+    pub fn block<const R: usize>(cols: &[u16], row: &[u8], k: [u16; 3], out: &mut [u8]) {
         use std::arch::aarch64::*;
-        let n = out.len().min(above.len()).min(row.len()) / 4 * 4;
-        let mut i = 0;
-        // SAFETY: NEON is part of the aarch64 baseline; loads/stores of 4 lanes at i with
-        // i + 4 <= n <= every slice's length.
+        assert!(cols.len() >= 2 * R + LANES && row.len() >= LANES && out.len() >= LANES);
+        // SAFETY: NEON is part of the aarch64 baseline; the loads read cols[j..j + 16] for
+        // j ≤ 2R and row[..16], the store writes out[..16], all in bounds by the assert.
         unsafe {
-            while i < n {
-                let a = vld1q_u32(above.as_ptr().add(i));
-                let r = vld1q_u32(row.as_ptr().add(i));
-                vst1q_u32(out.as_mut_ptr().add(i), vaddq_u32(a, r));
-                i += 4;
+            let c = cols.as_ptr();
+            let mut lo = vld1q_u16(c);
+            let mut hi = vld1q_u16(c.add(8));
+            for j in 1..2 * R + 1 {
+                lo = vaddq_u16(lo, vld1q_u16(c.add(j)));
+                hi = vaddq_u16(hi, vld1q_u16(c.add(j + 8)));
             }
+            let [area, kpos, kneg] = k.map(|v| vdupq_n_u16(v));
+            let px = vld1q_u8(row.as_ptr());
+            let dark = |p: uint16x8_t, s: uint16x8_t| {
+                vcleq_u16(vqaddq_u16(vmulq_u16(p, area), kpos), vqaddq_u16(s, kneg))
+            };
+            let dl = dark(vmovl_u8(vget_low_u8(px)), lo);
+            let dh = dark(vmovl_high_u8(px), hi);
+            let res = vandq_u8(vcombine_u8(vmovn_u16(dl), vmovn_u16(dh)), vdupq_n_u8(1));
+            vst1q_u8(out.as_mut_ptr(), res);
         }
-        n
     }
 
     #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
-    pub fn add_rows(_out: &mut [u32], _above: &[u32], _row: &[u32]) -> usize {
-        0
+    pub fn block<const R: usize>(_cols: &[u16], _row: &[u8], _k: [u16; 3], _out: &mut [u8]) {}
+}
+
+/// Horizontal box of `win` column sums through a `u32` prefix, and the compare in `u32`.
+#[inline]
+fn wide(cols: &[u16], prefix: &mut [u32], win: usize, row: &[u8], cmp: Compare, out: &mut [u8]) {
+    let prefix = &mut prefix[..cols.len() + 1];
+    let mut acc = 0u32;
+    prefix[0] = 0;
+    for (p, &v) in prefix[1..].iter_mut().zip(cols) {
+        acc += v as u32;
+        *p = acc;
+    }
+    let sums = prefix[win..].iter().zip(prefix.iter());
+    for ((o, &p), (&hi, &lo)) in out.iter_mut().zip(row).zip(sums) {
+        let s = hi - lo;
+        *o = ((p as u32 * cmp.area).saturating_add(cmp.kpos) <= s.saturating_add(cmp.kneg)) as u8;
     }
 }
 
@@ -253,22 +381,6 @@ mod tests {
             .wrapping_mul(6364136223846793005)
             .wrapping_add(1442695040888963407);
         (*seed >> 33) as u8
-    }
-
-    #[test]
-    fn simd_row_add_equals_scalar() {
-        let mut seed = 7;
-        for n in [0usize, 1, 3, 4, 5, 8, 15, 16, 17, 33, 640, 1283] {
-            let above: Vec<u32> = (0..n)
-                .map(|_| (lcg(&mut seed) as u32) << 24 | lcg(&mut seed) as u32)
-                .collect();
-            let row: Vec<u32> = (0..n).map(|_| (lcg(&mut seed) as u32) << 25 | 7).collect();
-            let mut a = vec![0; n];
-            let mut b = vec![0; n];
-            add_rows(&mut a, &above, &row);
-            add_rows_scalar(&mut b, &above, &row);
-            assert_eq!(a, b, "n = {n}");
-        }
     }
 
     /// Direct definition: mean over the clamped box, dark when `p <= mean - c`.
@@ -296,39 +408,111 @@ mod tests {
         out
     }
 
+    /// Input pixels of a binary image, row by row (the frame stripped), after checking that the
+    /// frame is all zeros.
+    fn interior(b: &BinaryImage<'_>) -> Vec<u8> {
+        let (w, h, st) = (b.width, b.height, b.stride);
+        let frame_ok = (0..st).all(|x| b.data[x] == 0 && b.data[(h + 1) * st + x] == 0)
+            && (0..h + 2).all(|y| b.data[y * st] == 0 && b.data[y * st + w + 1] == 0);
+        assert!(frame_ok, "frame not zero");
+        (0..h)
+            .flat_map(|y| b.data[(y + 1) * st + 1..(y + 1) * st + 1 + w].to_vec())
+            .collect()
+    }
+
     #[test]
     fn matches_direct_definition_and_threads_agree() {
         let mut seed = 99;
-        let (w, h) = (37, 23);
-        let data: Vec<u8> = (0..w * h).map(|_| lcg(&mut seed)).collect();
-        let img = GrayImage::from_vec(w, h, data).unwrap();
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(3)
             .build()
             .unwrap();
-        for (win, c) in [(3, 7.0), (5, 7.0), (15, 7.5), (23, -3.0), (13, 0.0)] {
-            let want = naive(&img, win, c);
-            let mut t = Threshold::default();
-            t.prepare(img.view().unwrap(), 23);
-            let b = t.run(img.view().unwrap(), win, c, None);
-            let got: Vec<u8> = (0..h)
-                .flat_map(|y| b.data[(y + 1) * b.stride + 1..(y + 1) * b.stride + 1 + w].to_vec())
-                .collect();
-            assert_eq!(got, want, "win {win}");
-            let frame_ok = (0..b.stride)
-                .all(|x| b.data[x] == 0 && b.data[(h + 1) * b.stride + x] == 0)
-                && (0..h + 2)
-                    .all(|y| b.data[y * b.stride] == 0 && b.data[y * b.stride + w + 1] == 0);
-            assert!(frame_ok);
-            let mut t2 = Threshold::default();
-            t2.prepare(img.view().unwrap(), 23);
-            let b2 = t2.run(img.view().unwrap(), win, c, Some(&pool));
-            let got2: Vec<u8> = (0..h)
-                .flat_map(|y| {
-                    b2.data[(y + 1) * b2.stride + 1..(y + 1) * b2.stride + 1 + w].to_vec()
-                })
-                .collect();
-            assert_eq!(got2, want, "threads, win {win}");
+        // One reused pair of stages across sizes and windows, as the detector uses them.
+        let mut t = Threshold::default();
+        let mut t2 = Threshold::default();
+        let sizes = [
+            (37, 23),
+            (1, 1),
+            (1, 9),
+            (9, 1),
+            (16, 3),
+            (17, 6),
+            (40, 2),
+            (15, 15),
+        ];
+        for (w, h) in sizes {
+            let data: Vec<u8> = (0..w * h).map(|_| lcg(&mut seed)).collect();
+            let img = GrayImage::from_vec(w, h, data).unwrap();
+            let v = img.view().unwrap();
+            let wins: &[usize] = if w * h > 400 {
+                &[1, 3, 5, 7, 9, 11, 13, 15, 17, 23, 31, 45]
+            } else {
+                &[1, 3, 5, 9, 13, 15, 17, 31, 255]
+            };
+            for &win in wins {
+                for c in [7.0, -3.0, 0.0, 7.5, -0.5, 300.0, -300.0] {
+                    let want = naive(&img, win, c);
+                    t.prepare(v, 23);
+                    let got = interior(&t.run(v, win, c, None));
+                    assert_eq!(got, want, "{w}x{h} win {win} c {c}");
+                    t2.prepare(v, 23);
+                    let got2 = interior(&t2.run(v, win, c, Some(&pool)));
+                    assert_eq!(got2, want, "threads, {w}x{h} win {win} c {c}");
+                }
+            }
         }
+    }
+
+    #[test]
+    fn out_of_range_constants_decide_every_pixel() {
+        let mut seed = 5;
+        let (w, h) = (21, 8);
+        let data: Vec<u8> = (0..w * h).map(|_| lcg(&mut seed)).collect();
+        let img = GrayImage::from_vec(w, h, data).unwrap();
+        let mut t = Threshold::default();
+        for win in [3, 15, 17, 101] {
+            let v = img.view().unwrap();
+            for (c, dark) in [
+                (f64::NAN, 0),
+                (f64::INFINITY, 0),
+                (1e12, 0),
+                (256.0, 0),
+                (f64::NEG_INFINITY, 1),
+                (-1e12, 1),
+                (-256.0, 1),
+            ] {
+                let got = interior(&t.run(v, win, c, None));
+                assert!(got.iter().all(|&b| b == dark), "win {win} c {c}");
+            }
+        }
+    }
+
+    #[test]
+    fn simd_rows_equal_scalar() {
+        fn check<const R: usize>(seed: &mut u64) {
+            for w in [16usize, 17, 31, 32, 33, 50] {
+                let cols: Vec<u16> = (0..w + 2 * R)
+                    .map(|_| (lcg(seed) as u16) << 8 | lcg(seed) as u16)
+                    .map(|v| v % ((2 * R as u16 + 1) * 255 + 1))
+                    .collect();
+                let row: Vec<u8> = (0..w).map(|_| lcg(seed)).collect();
+                for c in [-300.0, -7.0, 0.0, 3.5, 7.0, 60.0, 300.0] {
+                    let cmp = Compare::new(R, c);
+                    let (mut a, mut b) = (vec![9; w], vec![7; w]);
+                    narrow::<R>(&cols, &row, cmp, &mut a);
+                    narrow_scalar::<R>(&cols, &row, cmp, &mut b);
+                    assert_eq!(a, b, "R {R} w {w} c {c}");
+                }
+            }
+        }
+        let mut seed = 3;
+        check::<0>(&mut seed);
+        check::<1>(&mut seed);
+        check::<2>(&mut seed);
+        check::<3>(&mut seed);
+        check::<4>(&mut seed);
+        check::<5>(&mut seed);
+        check::<6>(&mut seed);
+        check::<7>(&mut seed);
     }
 }
