@@ -9,7 +9,7 @@
 //! the stage reads the frame once per window and stays in L1, instead of writing and re-reading a
 //! frame-sized `u32` integral image. For windows up to 15 the whole sum fits `u16`
 //! (15²·255 = 57375), so 8–16 lanes per vector; wider windows (column sums still fit `u16`,
-//! 255·255) add them up with a `u32` running prefix. The output is a binary image padded with a
+//! 255·255) add them up in `u32`. The output is a binary image padded with a
 //! frame of zeros, which is what border following wants (no bounds checks).
 
 use crate::image::ImageView;
@@ -36,8 +36,8 @@ const MAX_BANDS: usize = 16;
 pub struct Threshold {
     /// Per band: the column sums, padded by `r` replicated entries on each side.
     cols: Vec<u16>,
-    /// Per band, wide windows only: running prefix of the column sums.
-    prefix: Vec<u32>,
+    /// Per band, wide windows only: the box sums of one row.
+    sums: Vec<u32>,
     bin: Vec<u8>,
     width: usize,
     height: usize,
@@ -63,13 +63,9 @@ impl Threshold {
         if self.cols.len() < cols {
             self.cols.resize(cols, 0);
         }
-        let prefix = if r > MAX_R16 {
-            bands * (w + 2 * r + 1)
-        } else {
-            0
-        };
-        if self.prefix.len() < prefix {
-            self.prefix.resize(prefix, 0);
+        let sums = if r > MAX_R16 { bands * w } else { 0 };
+        if self.sums.len() < sums {
+            self.sums.resize(sums, 0);
         }
     }
 
@@ -102,25 +98,25 @@ impl Threshold {
             .chunks_mut(rows_per * stride)
             .zip(self.cols.chunks_mut(pw))
             .zip(
-                self.prefix
-                    .chunks_mut(pw + 1)
+                self.sums
+                    .chunks_mut(w)
                     .chain(std::iter::repeat_with(|| -> &mut [u32] { &mut [] })),
             )
             .enumerate();
-        let job = move |band: usize, out: &mut [u8], cols: &mut [u16], prefix: &mut [u32]| {
+        let job = move |band: usize, out: &mut [u8], cols: &mut [u16], sums: &mut [u32]| {
             let y0 = band * rows_per;
             let n = out.len() / stride;
-            rows(img, y0, n, r, cmp, &mut cols[..pw], prefix, out, stride);
+            rows(img, y0, n, r, cmp, &mut cols[..pw], sums, out, stride);
         };
         match pool {
             Some(pool) if nbands > 1 => pool.scope(|s| {
-                for (band, ((out, cols), prefix)) in bands {
-                    s.spawn(move |_| job(band, out, cols, prefix));
+                for (band, ((out, cols), sums)) in bands {
+                    s.spawn(move |_| job(band, out, cols, sums));
                 }
             }),
             _ => {
-                for (band, ((out, cols), prefix)) in bands {
-                    job(band, out, cols, prefix);
+                for (band, ((out, cols), sums)) in bands {
+                    job(band, out, cols, sums);
                 }
             }
         }
@@ -181,8 +177,8 @@ impl Compare {
 }
 
 /// Threshold image rows `y0..y0 + n` into `out` (whole padded rows of `stride`, starting at
-/// padded row `y0 + 1`). `cols` is this band's padded column-sum row (`w + 2r`), `prefix` its
-/// `u32` prefix row (`w + 2r + 1`, wide windows only).
+/// padded row `y0 + 1`). `cols` is this band's padded column-sum row (`w + 2r`), `sums` its
+/// `u32` box-sum row (`w`, wide windows only).
 #[allow(clippy::too_many_arguments)]
 fn rows(
     img: ImageView<'_>,
@@ -191,7 +187,7 @@ fn rows(
     r: usize,
     cmp: Compare,
     cols: &mut [u16],
-    prefix: &mut [u32],
+    sums: &mut [u32],
     out: &mut [u8],
     stride: usize,
 ) {
@@ -225,7 +221,7 @@ fn rows(
             5 => narrow::<5>(cols, row, cmp, o),
             6 => narrow::<6>(cols, row, cmp, o),
             7 => narrow::<7>(cols, row, cmp, o),
-            _ => wide(cols, prefix, 2 * r + 1, row, cmp, o),
+            _ => wide(cols, sums, 2 * r + 1, row, cmp, o),
         }
     }
 }
@@ -354,20 +350,56 @@ mod simd {
     pub fn block<const R: usize>(_cols: &[u16], _row: &[u8], _k: [u16; 3], _out: &mut [u8]) {}
 }
 
-/// Horizontal box of `win` column sums through a `u32` prefix, and the compare in `u32`.
+/// Horizontal box of `win` column sums in `u32` (four interleaved running sums over the
+/// quarters of the row, so the adds do not wait on each other), then the compare in `f32`
+/// lanes: every sum and `p·area` is below 2^24, so they are exact, and a rounded `k` or
+/// `p·area + k` beyond ±2^24 still lands on the same side of every sum.
 #[inline]
-fn wide(cols: &[u16], prefix: &mut [u32], win: usize, row: &[u8], cmp: Compare, out: &mut [u8]) {
-    let prefix = &mut prefix[..cols.len() + 1];
-    let mut acc = 0u32;
-    prefix[0] = 0;
-    for (p, &v) in prefix[1..].iter_mut().zip(cols) {
-        acc += v as u32;
-        *p = acc;
+fn wide(cols: &[u16], sums: &mut [u32], win: usize, row: &[u8], cmp: Compare, out: &mut [u8]) {
+    let w = row.len();
+    let sums = &mut sums[..w];
+    let q = w.div_ceil(4);
+    // Chain k covers x in [k q, k q + len); at x it adds cols[x + win − 1] and drops cols[x − 1].
+    let mut chains = sums.chunks_mut(q).enumerate().map(|(k, dst)| {
+        let x0 = k * q;
+        let acc = cols[x0..x0 + win].iter().map(|&v| v as u32).sum::<u32>();
+        dst[0] = acc;
+        let n = dst.len();
+        (
+            acc,
+            &cols[x0 + win..x0 + win - 1 + n],
+            &cols[x0..x0 + n - 1],
+            &mut dst[1..],
+        )
+    });
+    let mut c: [_; 4] = std::array::from_fn(|_| chains.next());
+    if let [Some(a), Some(b), Some(c), Some(d)] = &mut c {
+        // The first three chains are `q` long, the last one at most: run them side by side.
+        let n = d.3.len();
+        for i in 0..n {
+            for ch in [&mut *a, &mut *b, &mut *c, &mut *d] {
+                ch.0 = ch.0 + ch.1[i] as u32 - ch.2[i] as u32;
+                ch.3[i] = ch.0;
+            }
+        }
+        for ch in [&mut *a, &mut *b, &mut *c] {
+            for i in n..ch.3.len() {
+                ch.0 = ch.0 + ch.1[i] as u32 - ch.2[i] as u32;
+                ch.3[i] = ch.0;
+            }
+        }
+    } else {
+        for (acc, add, sub, dst) in c.iter_mut().flatten() {
+            for ((d, &a), &s) in dst.iter_mut().zip(add.iter()).zip(sub.iter()) {
+                *acc = *acc + a as u32 - s as u32;
+                *d = *acc;
+            }
+        }
     }
-    let sums = prefix[win..].iter().zip(prefix.iter());
-    for ((o, &p), (&hi, &lo)) in out.iter_mut().zip(row).zip(sums) {
-        let s = hi - lo;
-        *o = ((p as u32 * cmp.area).saturating_add(cmp.kpos) <= s.saturating_add(cmp.kneg)) as u8;
+    let area = cmp.area as f32;
+    let k = (cmp.kpos as i64 - cmp.kneg as i64) as f32;
+    for ((o, &p), &s) in out.iter_mut().zip(row).zip(sums.iter()) {
+        *o = (p as f32 * area + k <= s as i32 as f32) as u8;
     }
 }
 
