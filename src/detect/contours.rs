@@ -15,8 +15,8 @@
 //!   Suzuki's counter-clockwise search precomputed for every neighbourhood and entry direction)
 //!   and an add, with no data-dependent branch (probing neighbours one by one mispredicts every
 //!   step), and its mark goes to the other buffer, so no step waits for the previous store;
-//! - the raster scan tests sixteen pixels at a time for a border start (SSE2 / NEON), and marks
-//!   isolated pixels (half of all borders in clutter) without following them.
+//! - the raster scan tests sixteen pixels at a time for a border start (SSE2 / NEON), a row at
+//!   a time, and skips isolated pixels (half of all borders in clutter) without following them.
 //!
 //! Measured (`markerloc bench detect`, same session): the whole detector went from 5.9 to 3.6 ms
 //! on the 640x480 bench images and from 17.3 to 11.1 ms at 1280x720 when this replaced
@@ -32,6 +32,8 @@ pub struct Contours {
     pub contours: Vec<Contour>,
     /// Per padded pixel: its dark neighbours (see [`RASTER_BIT`]).
     neighbours: Vec<u8>,
+    /// Border starts of the row being scanned: (padded index, bit k = pixel index + k).
+    row_starts: Vec<(usize, u32)>,
     follower: Follower,
 }
 
@@ -159,33 +161,34 @@ impl Contours {
         zero_frame(data, w, h, stride);
         neighbour_bytes(data, w, h, stride, &mut self.neighbours);
         self.follower.set_stride(stride);
+        let keep_isolated = if filter.min_len <= 1 { u32::MAX } else { 0 };
         for y in 1..=h {
             let row0 = y * stride;
+            // First the border starts of the whole row, sixteen pixels at a time (a tight
+            // SIMD loop): an unmarked dark pixel with a light left neighbour starts an outer
+            // border, a dark pixel not marked 3 with a light right neighbour a hole border. An
+            // isolated pixel is a whole border by itself, too short to keep unless one-point
+            // borders are wanted (then in raster order with the others); no later scan
+            // position looks at it again, so it needs no mark.
+            self.row_starts.clear();
             let mut x = 1;
             while x <= w {
-                // Border starts among the next sixteen pixels (those past the row end masked
-                // off): an unmarked dark pixel with a light left neighbour starts an outer
-                // border, a dark pixel not marked 3 with a light right neighbour a hole border.
-                let i = row0 + x;
-                let (mut starts, mut isolated) = scan::starts(data, &self.neighbours, i);
+                let (mut starts, isolated) = scan::starts(data, &self.neighbours, row0 + x);
+                starts |= isolated & keep_isolated;
                 let left = w + 1 - x;
                 if left < 16 {
                     starts &= (1 << left) - 1;
-                    isolated &= (1 << left) - 1;
                 }
-                if filter.min_len > 1 {
-                    // An isolated pixel is a whole (unkept) border by itself: marked at once.
-                    let mut m = isolated;
-                    while m != 0 {
-                        data[i + m.trailing_zeros() as usize] = 3;
-                        m &= m - 1;
-                    }
-                } else {
-                    // One-point borders are wanted, in raster order.
-                    starts |= isolated;
+                if starts != 0 {
+                    self.row_starts.push((row0 + x, starts));
                 }
-                // Following a border marks pixels, which can only cancel later starts of this
-                // chunk (never create one), so each is checked again when its turn comes.
+                x += 16;
+            }
+            // Then follow them. Following a border marks pixels, which can only cancel later
+            // starts of this row (never create one), so each is checked again when its turn
+            // comes.
+            for k in 0..self.row_starts.len() {
+                let (i, mut starts) = self.row_starts[k];
                 while starts != 0 {
                     let j = i + starts.trailing_zeros() as usize;
                     starts &= starts - 1;
@@ -197,7 +200,6 @@ impl Contours {
                         self.follow_and_keep(data, j, true, filter);
                     }
                 }
-                x += 16;
             }
         }
     }
@@ -205,9 +207,12 @@ impl Contours {
     fn follow_and_keep(&mut self, data: &mut [u8], i0: usize, is_hole: bool, f: &BorderFilter) {
         let first = self.points.len();
         let store = if !is_hole || f.holes { f.max_len } else { 0 };
-        let n = self
-            .follower
-            .follow(data, &self.neighbours, i0, is_hole, store, &mut self.points);
+        let (fw, nb, pts) = (&self.follower, &self.neighbours, &mut self.points);
+        let n = if store > 0 {
+            fw.follow::<true>(data, nb, i0, is_hole, store, pts)
+        } else {
+            fw.follow::<false>(data, nb, i0, is_hole, 0, pts)
+        };
         let keep = store > 0 && n >= f.min_len && n <= f.max_len && {
             let pts = &self.points[first..];
             let (mut x0, mut x1, mut y0, mut y1) = (i32::MAX, i32::MIN, i32::MAX, i32::MIN);
@@ -261,13 +266,14 @@ impl Follower {
     }
 
     /// Follow one border starting at padded index `i0` (Suzuki's steps 3.1–3.5), mark it, and
-    /// push its first `max_points` points (image coordinates) to `out`; returns its length.
+    /// push its first `max_points` points (image coordinates) to `out` when `STORE` (a hole
+    /// border of a non-inverted search is only marked); returns its length.
     /// `data` must have a zero frame, `neighbours` be its neighbour bytes, and the stride be
     /// [`Follower::set_stride`]'s.
     ///
     /// The follower reads only `neighbours` and writes marks only to `data`, so a step never
     /// waits for the previous step's store.
-    fn follow(
+    fn follow<const STORE: bool>(
         &self,
         data: &mut [u8],
         neighbours: &[u8],
@@ -317,7 +323,7 @@ impl Follower {
                 *v = (*v).max(2 + (e >> 3 & 1) as u8);
             }
             len += 1;
-            if len <= max_points {
+            if STORE && len <= max_points {
                 out.push([x, y]);
             }
             let i4 = i3 + (e >> 12) as isize;
@@ -326,9 +332,11 @@ impl Follower {
             }
             i3 = i4;
             s = (e & 0x700) as usize;
-            let d = (e & 7) as usize;
-            x += DX[d] as i32;
-            y += DY[d] as i32;
+            if STORE {
+                let d = (e & 7) as usize;
+                x += DX[d] as i32;
+                y += DY[d] as i32;
+            }
         }
     }
 }
