@@ -9,7 +9,8 @@ only). The two are run alternately per image so that machine load affects both a
 Both wall time and the thread's CPU time are measured (`time.thread_time`, CLOCK_THREAD_CPUTIME_ID;
 markerloc's "median_cpu_ms"): on a shared machine wall time includes the time other processes held
 the core, CPU time does not. Prints one JSON line per image and a summary line with the median
-ratios (OpenCV time / markerloc time, so > 1 means markerloc is faster).
+ratios (OpenCV time / markerloc time, so > 1 means markerloc is faster) and the ratio of the two
+detectors' median times over the images.
 """
 import argparse
 import json
@@ -51,6 +52,7 @@ def main():
         p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     det = cv2.aruco.ArucoDetector(d, p)
     ratios, cpu_ratios = [], []
+    times = {"ml": [], "cv": [], "ml_cpu": [], "cv_cpu": []}
     for img in a.images:
         gray = cv2.imread(img, cv2.IMREAD_GRAYSCALE)
         if gray is None:
@@ -64,6 +66,8 @@ def main():
         cv_med, cv_cpu = min(cv_med, cv_med2), min(cv_cpu, cv_cpu2)
         ratio = cv_med / ml["median_ms"] if ml["median_ms"] > 0 else float("inf")
         ratios.append(ratio)
+        times["ml"].append(ml["median_ms"])
+        times["cv"].append(cv_med)
         row = {"image": img, "width": gray.shape[1], "height": gray.shape[0],
                "markerloc_ms": ml["median_ms"], "opencv_ms": round(cv_med, 3),
                "markerloc_markers": ml["markers"], "opencv_markers": cv_n,
@@ -71,15 +75,24 @@ def main():
         if "median_cpu_ms" in ml:
             cr = cv_cpu / ml["median_cpu_ms"] if ml["median_cpu_ms"] > 0 else float("inf")
             cpu_ratios.append(cr)
+            times["ml_cpu"].append(ml["median_cpu_ms"])
+            times["cv_cpu"].append(cv_cpu)
             row.update({"markerloc_cpu_ms": ml["median_cpu_ms"], "opencv_cpu_ms": round(cv_cpu, 3),
                         "cpu_speedup": round(cr, 2)})
         print(json.dumps(row), flush=True)
     if ratios:
         summary = {"summary": True, "images": len(ratios), "median_speedup": round(statistics.median(ratios), 2),
                    "min_speedup": round(min(ratios), 2)}
+        # Also the ratio of the two medians over the images (each image's time is its median).
+        med = {k: statistics.median(v) for k, v in times.items() if v}
+        summary.update({"markerloc_median_ms": round(med["ml"], 3), "opencv_median_ms": round(med["cv"], 3),
+                        "ratio_of_medians": round(med["cv"] / med["ml"], 2)})
         if cpu_ratios:
             summary.update({"median_cpu_speedup": round(statistics.median(cpu_ratios), 2),
-                            "min_cpu_speedup": round(min(cpu_ratios), 2)})
+                            "min_cpu_speedup": round(min(cpu_ratios), 2),
+                            "markerloc_median_cpu_ms": round(med["ml_cpu"], 3),
+                            "opencv_median_cpu_ms": round(med["cv_cpu"], 3),
+                            "cpu_ratio_of_medians": round(med["cv_cpu"] / med["ml_cpu"], 2)})
         print(json.dumps(summary))
 
 

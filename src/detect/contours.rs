@@ -78,6 +78,29 @@ const RASTER_BIT: [u8; 8] = [4, 2, 1, 0, 3, 5, 6, 7];
 /// the east neighbour and found it light (bit 3) — exactly Suzuki's step 3.4, precomputed.
 static NEXT: [u8; 2048] = next_table();
 
+/// `FIRST_CLOCKWISE[hole][m]`: searching clockwise from the light neighbour (west for an outer
+/// border, east for a hole) around a pixel whose dark neighbours are `m`, the first dark
+/// direction; 8 for an isolated pixel (Suzuki's step 3.1).
+static FIRST_CLOCKWISE: [[u8; 256]; 2] = [first_table(4), first_table(0)];
+
+const fn first_table(s_light: usize) -> [u8; 256] {
+    let mut t = [8u8; 256];
+    let mut m = 0;
+    while m < 256 {
+        let mut k = 1;
+        while k <= 8 {
+            let s = (s_light + 8 - k) & 7;
+            if m >> RASTER_BIT[s] & 1 == 1 {
+                t[m] = s as u8;
+                break;
+            }
+            k += 1;
+        }
+        m += 1;
+    }
+    t
+}
+
 const fn next_table() -> [u8; 2048] {
     let mut t = [0u8; 2048];
     let mut s_end = 0;
@@ -297,11 +320,8 @@ impl Follower {
         let (mut x, mut y) = ((i0 % stride) as i32 - 1, (i0 / stride) as i32 - 1);
         // Look clockwise from the light neighbour (west for an outer border, east for a hole)
         // for the first dark one.
-        let s_light = if is_hole { 0 } else { 4 };
-        let Some(s1) = (1..=8)
-            .map(|k| (s_light + 8 - k) & 7)
-            .find(|&s| m0 >> RASTER_BIT[s] & 1 == 1)
-        else {
+        let first = FIRST_CLOCKWISE[is_hole as usize][m0 as usize];
+        let Some(s1) = (first < 8).then_some(first as usize) else {
             // Isolated pixel.
             data[i0] = 3;
             if max_points > 0 {
