@@ -24,15 +24,17 @@ pub struct DetectorArgs {
     #[arg(long, value_name = "RATE")]
     pub error_correction_rate: Option<f64>,
     /// Adaptive-threshold window sizes MIN,MAX,STEP in pixels (OpenCV's
-    /// adaptiveThreshWinSizeMin/Max/Step); fewer windows are faster, more find more markers.
+    /// adaptiveThreshWinSizeMin/Max/Step; default 5,25,10); fewer windows are faster, more find
+    /// more markers. OpenCV's 3,23,10 with --half-resolution-min-window 17 finds a few more
+    /// markers under 30 px for about 1.4x the time.
     #[arg(long, value_name = "MIN,MAX,STEP", value_parser = parse_windows)]
     pub thresh_windows: Option<(usize, usize, usize)>,
     /// A pixel is a candidate border pixel when it is at least this much darker than the mean of
     /// its window (OpenCV's adaptiveThreshConstant, default 7); higher ignores faint texture.
     #[arg(long, value_name = "GREY")]
     pub thresh_constant: Option<f64>,
-    /// Threshold windows at least this wide (px) search on the half-resolution frame (faster;
-    /// too small a value loses small markers).
+    /// Threshold windows at least this wide (px) search on the half-resolution frame (default
+    /// 15; faster, but too small a value loses small markers).
     #[arg(long, value_name = "PX")]
     pub half_resolution_min_window: Option<usize>,
     /// Skip subpixel corner refinement (faster, less accurate).
