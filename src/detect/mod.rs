@@ -173,8 +173,6 @@ impl Detector {
             } else {
                 None
             };
-        let max_win = p.window_sizes().max().unwrap_or(3);
-        let mut prepared = [false; 2];
         for win in p.window_sizes() {
             let (src, scale, th) = match half {
                 Some(hv) if win >= p.half_resolution_min_window => {
@@ -194,11 +192,8 @@ impl Detector {
             if src.width() < 3 || src.height() < 3 || max_l < min_l {
                 continue;
             }
+            // `run` sizes its own buffers (once per frame size: no allocation after that).
             let t0 = Instant::now();
-            if !prepared[at_half as usize] {
-                th.prepare(src, scaled(max_win));
-                prepared[at_half as usize] = true;
-            }
             let bin = th.run(
                 src,
                 scaled(win),
