@@ -1,8 +1,10 @@
 //! Thread-CPU time of the threshold and border-following stages on one image, per threshold
-//! window, the minimum over the repetitions (development aid): `cargo run --release --example stage_profile -- IMAGE... [--reps N]`.
+//! window of the default pipeline, the minimum over the repetitions (development aid): `cargo run --release --example stage_profile -- IMAGE... [--reps N]`.
 use markerloc::detect::contours::{BorderFilter, Contours, DEFAULT_SLACK};
+use markerloc::detect::decimate;
 use markerloc::detect::threshold::Threshold;
 use markerloc::image::io::load_gray;
+use markerloc::image::ImageView;
 
 fn cpu_ms() -> f64 {
     let mut ts = libc::timespec {
@@ -34,23 +36,40 @@ fn main() -> anyhow::Result<()> {
             holes: false,
             slack: DEFAULT_SLACK,
         };
+        let cval: f64 = std::env::var("ML_C")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(7.0);
         let mut th = Threshold::default();
         let mut cont = Contours::default();
-        for win in [3usize, 5, 13, 23] {
+        let mut half = Vec::new();
+        let (hw, hh) = decimate::half(v, &mut half);
+        let hv = ImageView::from_packed(&half, hw, hh)?;
+        // The default pipeline: window 5 at full resolution, 15 and 25 as 7 and 13 at half.
+        for (src, win, scale) in [(v, 5usize, 1usize), (hv, 7, 2), (hv, 13, 2)] {
+            let f = BorderFilter {
+                min_len: filter.min_len.div_ceil(scale),
+                max_len: filter.max_len / scale,
+                ..filter
+            };
             let (mut t_thr, mut t_all) = (f64::INFINITY, f64::INFINITY);
             for _ in 0..reps {
-                th.prepare(v, 23);
                 let c0 = cpu_ms();
-                th.run(v, win, 7.0, None);
+                th.run(src, win, cval, None);
                 t_thr = t_thr.min(cpu_ms() - c0);
                 let c0 = cpu_ms();
-                cont.find(th.run(v, win, 7.0, None), &filter);
+                cont.find(th.run(src, win, cval, None), &f);
                 t_all = t_all.min(cpu_ms() - c0);
             }
+            let st = cont.stats;
             println!(
-                "{path} win {win}: threshold {:.3} ms, borders {:.3} ms; kept {} ({} points)",
+                "{path} 1/{scale} win {win}: threshold {:.3} ms, borders {:.3} ms; followed {} ({} points; holes {} ({})), kept {} ({} points)",
                 t_thr,
                 t_all - t_thr,
+                st.borders,
+                st.points,
+                st.hole_borders,
+                st.hole_points,
                 cont.contours.len(),
                 cont.points.len()
             );

@@ -257,3 +257,81 @@ fn four_threads_give_the_same_markers_as_one() {
         assert_eq!(one, four, "{image}");
     }
 }
+
+/// The stages are compiled twice on x86_64 (baseline and x86-64-v3, chosen at run time, see
+/// `markerloc::cpu`); both must find the same markers to the last bit. `MARKERLOC_SIMD=baseline`
+/// forces the baseline in a process, so the CLI is run both ways on photos and on a rendered
+/// cluttered scene. (Where the CPU has no AVX2, or on aarch64, both runs take the same path and
+/// this only checks determinism.)
+#[test]
+fn x86_64_v3_stages_find_exactly_what_the_baseline_finds() {
+    use std::process::Command;
+    let exe = env!("CARGO_BIN_EXE_markerloc");
+    let dir = std::env::temp_dir().join(format!("markerloc_simd_{}", std::process::id()));
+    let synth = Command::new(exe)
+        .args([
+            "synth",
+            "--count",
+            "2",
+            "--markers",
+            "6",
+            "--size",
+            "1280x720",
+        ])
+        .args([
+            "--seed",
+            "5",
+            "--clutter",
+            "0.9",
+            "--noise",
+            "4",
+            "--dict",
+            "DICT_6X6_250",
+        ])
+        .arg("-o")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        synth.status.success(),
+        "{}",
+        String::from_utf8_lossy(&synth.stderr)
+    );
+    let mut sets: Vec<(String, Vec<std::path::PathBuf>)> = vec![(
+        "DICT_6X6_250".into(),
+        (0..2)
+            .map(|k| dir.join(format!("scene_{k:04}.png")))
+            .collect(),
+    )];
+    if let Some(base) = shared("data/apriltag_test_data") {
+        let jpgs = std::fs::read_dir(&base)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "jpg"))
+            .collect();
+        sets.push(("DICT_APRILTAG_36h11".into(), jpgs));
+    }
+    for (dict, images) in sets {
+        let run = |baseline: bool| {
+            let mut c = Command::new(exe);
+            c.args(["detect", "--dict", &dict, "--inverted"])
+                .args(&images);
+            if baseline {
+                c.env("MARKERLOC_SIMD", "baseline");
+            } else {
+                c.env_remove("MARKERLOC_SIMD");
+            }
+            let out = c.output().unwrap();
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            String::from_utf8(out.stdout).unwrap()
+        };
+        let (fast, base) = (run(false), run(true));
+        assert!(fast.matches("\"id\"").count() >= 4, "{dict}: {fast}");
+        assert_eq!(fast, base, "{dict}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

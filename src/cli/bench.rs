@@ -127,11 +127,12 @@ pub fn run(b: Bench) -> anyhow::Result<ExitCode> {
         medians.sort_by(|a, b| a.total_cmp(b));
         cpu_medians.sort_by(|a, b| a.total_cmp(b));
         eprintln!(
-            "bench detect: {} images, median of medians {:.3} ms wall, {:.3} ms CPU, threads {}",
+            "bench detect: {} images, median of medians {:.3} ms wall, {:.3} ms CPU, threads {}, {}",
             medians.len(),
             medians[medians.len() / 2],
             cpu_medians[cpu_medians.len() / 2],
-            args.detector.threads
+            args.detector.threads,
+            markerloc::cpu::simd_level()
         );
     }
     Ok(if failed {

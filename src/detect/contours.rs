@@ -35,6 +35,18 @@ pub struct Contours {
     /// Border starts of the row being scanned: (padded index, bit k = pixel index + k).
     row_starts: Vec<(usize, u32)>,
     follower: Follower,
+    /// What the last [`Contours::find`] did (for profiling).
+    pub stats: FollowStats,
+}
+
+/// Work done by one [`Contours::find`]: borders followed (isolated pixels not counted) and
+/// their points in all.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FollowStats {
+    pub borders: usize,
+    pub points: usize,
+    pub hole_borders: usize,
+    pub hole_points: usize,
 }
 
 /// One border: its points in [`Contours::points`], and whether it is a hole border (the boundary
@@ -130,6 +142,7 @@ const fn next_table() -> [u8; 2048] {
 
 /// Clear the one-pixel frame (and any padding right of it), so that every dark pixel is an
 /// interior one: border following never leaves the buffer.
+#[inline(always)]
 fn zero_frame(data: &mut [u8], w: usize, h: usize, stride: usize) {
     data[..stride].fill(0);
     data[(h + 1) * stride..(h + 2) * stride].fill(0);
@@ -143,6 +156,7 @@ fn zero_frame(data: &mut [u8], w: usize, h: usize, stride: usize) {
 /// byte, for the interior pixels (written as whole rows of shifted slices, which the compiler
 /// turns into SIMD). Frame entries are not written: they are 0 after a resize and never read
 /// otherwise (only dark pixels' neighbourhoods are).
+#[inline(always)]
 fn neighbour_bytes(data: &[u8], w: usize, h: usize, stride: usize, out: &mut Vec<u8>) {
     if out.len() != data.len() {
         out.clear();
@@ -173,60 +187,10 @@ impl Contours {
     /// and 1 (as [`super::threshold::Threshold`] writes them; other values give wrong borders,
     /// never a panic); its frame is cleared.
     pub fn find(&mut self, bin: BinaryImage<'_>, filter: &BorderFilter) {
-        self.points.clear();
-        self.contours.clear();
-        let (w, h, stride) = (bin.width, bin.height, bin.stride);
-        let data = bin.data;
-        if w == 0 || h == 0 || stride < w + 2 || data.len() < stride * (h + 2) {
-            return;
-        }
-        let data = &mut data[..stride * (h + 2)];
-        zero_frame(data, w, h, stride);
-        neighbour_bytes(data, w, h, stride, &mut self.neighbours);
-        self.follower.set_stride(stride);
-        let keep_isolated = if filter.min_len <= 1 { u32::MAX } else { 0 };
-        for y in 1..=h {
-            let row0 = y * stride;
-            // First the border starts of the whole row, sixteen pixels at a time (a tight
-            // SIMD loop): an unmarked dark pixel with a light left neighbour starts an outer
-            // border, a dark pixel not marked 3 with a light right neighbour a hole border. An
-            // isolated pixel is a whole border by itself, too short to keep unless one-point
-            // borders are wanted (then in raster order with the others); no later scan
-            // position looks at it again, so it needs no mark.
-            self.row_starts.clear();
-            let mut x = 1;
-            while x <= w {
-                let (mut starts, isolated) = scan::starts(data, &self.neighbours, row0 + x);
-                starts |= isolated & keep_isolated;
-                let left = w + 1 - x;
-                if left < 16 {
-                    starts &= (1 << left) - 1;
-                }
-                if starts != 0 {
-                    self.row_starts.push((row0 + x, starts));
-                }
-                x += 16;
-            }
-            // Then follow them. Following a border marks pixels, which can only cancel later
-            // starts of this row (never create one), so each is checked again when its turn
-            // comes.
-            for k in 0..self.row_starts.len() {
-                let (i, mut starts) = self.row_starts[k];
-                while starts != 0 {
-                    let j = i + starts.trailing_zeros() as usize;
-                    starts &= starts - 1;
-                    let (p, nb) = (data[j], self.neighbours[j]);
-                    let (west_dark, east_dark) = (nb >> 3 & 1 == 1, nb >> 4 & 1 == 1);
-                    if p == 1 && !west_dark {
-                        self.follow_and_keep(data, j, false, filter);
-                    } else if (p == 1 || p == 2) && !east_dark {
-                        self.follow_and_keep(data, j, true, filter);
-                    }
-                }
-            }
-        }
+        find_borders(self, bin, filter);
     }
 
+    #[inline(always)]
     fn follow_and_keep(&mut self, data: &mut [u8], i0: usize, is_hole: bool, f: &BorderFilter) {
         let first = self.points.len();
         let store = if !is_hole || f.holes { f.max_len } else { 0 };
@@ -236,6 +200,12 @@ impl Contours {
         } else {
             fw.follow::<false>(data, nb, i0, is_hole, 0, pts)
         };
+        self.stats.borders += 1;
+        self.stats.points += n;
+        if is_hole {
+            self.stats.hole_borders += 1;
+            self.stats.hole_points += n;
+        }
         let keep = store > 0 && n >= f.min_len && n <= f.max_len && {
             let pts = &self.points[first..];
             let (mut x0, mut x1, mut y0, mut y1) = (i32::MAX, i32::MIN, i32::MAX, i32::MIN);
@@ -257,6 +227,65 @@ impl Contours {
             self.points.truncate(first);
         }
     }
+}
+
+crate::cpu::multiversion! {
+/// [`Contours::find`] (compiled for the baseline and for x86-64-v3, see [`crate::cpu`]).
+fn find_borders(c: &mut Contours, bin: BinaryImage<'_>, filter: &BorderFilter) {
+    c.points.clear();
+    c.contours.clear();
+    c.stats = FollowStats::default();
+    let (w, h, stride) = (bin.width, bin.height, bin.stride);
+    let data = bin.data;
+    if w == 0 || h == 0 || stride < w + 2 || data.len() < stride * (h + 2) {
+        return;
+    }
+    let data = &mut data[..stride * (h + 2)];
+    zero_frame(data, w, h, stride);
+    neighbour_bytes(data, w, h, stride, &mut c.neighbours);
+    c.follower.set_stride(stride);
+    let keep_isolated = if filter.min_len <= 1 { u32::MAX } else { 0 };
+    for y in 1..=h {
+        let row0 = y * stride;
+        // First the border starts of the whole row, sixteen pixels at a time (a tight
+        // SIMD loop): an unmarked dark pixel with a light left neighbour starts an outer
+        // border, a dark pixel not marked 3 with a light right neighbour a hole border. An
+        // isolated pixel is a whole border by itself, too short to keep unless one-point
+        // borders are wanted (then in raster order with the others); no later scan
+        // position looks at it again, so it needs no mark.
+        c.row_starts.clear();
+        let mut x = 1;
+        while x <= w {
+            let (mut starts, isolated) = scan::starts(data, &c.neighbours, row0 + x);
+            starts |= isolated & keep_isolated;
+            let left = w + 1 - x;
+            if left < 16 {
+                starts &= (1 << left) - 1;
+            }
+            if starts != 0 {
+                c.row_starts.push((row0 + x, starts));
+            }
+            x += 16;
+        }
+        // Then follow them. Following a border marks pixels, which can only cancel later
+        // starts of this row (never create one), so each is checked again when its turn
+        // comes.
+        for k in 0..c.row_starts.len() {
+            let (i, mut starts) = c.row_starts[k];
+            while starts != 0 {
+                let j = i + starts.trailing_zeros() as usize;
+                starts &= starts - 1;
+                let (p, nb) = (data[j], c.neighbours[j]);
+                let (west_dark, east_dark) = (nb >> 3 & 1 == 1, nb >> 4 & 1 == 1);
+                if p == 1 && !west_dark {
+                    c.follow_and_keep(data, j, false, filter);
+                } else if (p == 1 || p == 2) && !east_dark {
+                    c.follow_and_keep(data, j, true, filter);
+                }
+            }
+        }
+    }
+}
 }
 
 /// The border follower's tables for one row stride.
@@ -296,6 +325,7 @@ impl Follower {
     ///
     /// The follower reads only `neighbours` and writes marks only to `data`, so a step never
     /// waits for the previous step's store.
+    #[inline(always)]
     fn follow<const STORE: bool>(
         &self,
         data: &mut [u8],
@@ -368,7 +398,7 @@ mod scan {
     /// Bit k: pixel `i + k` of `data` starts a border (an outer one: value 1 and light west
     /// neighbour; a hole: value 1 or 2 and light east neighbour) and is not isolated; and the
     /// isolated pixels of value 1 (no dark neighbour). Bytes past the buffer count as light.
-    #[inline]
+    #[inline(always)]
     pub fn starts(data: &[u8], neighbours: &[u8], i: usize) -> (u32, u32) {
         match (data.get(i..i + 16), neighbours.get(i..i + 16)) {
             (Some(c), Some(n)) => simd(c, n),
@@ -380,6 +410,7 @@ mod scan {
     }
 
     /// Reference (and tail) version: up to 16 pixels.
+    #[inline(always)]
     pub fn scalar(c: &[u8], n: &[u8]) -> (u32, u32) {
         let (mut starts, mut isolated) = (0, 0);
         for (k, (&c, &n)) in c.iter().zip(n).take(16).enumerate() {
@@ -393,6 +424,7 @@ mod scan {
     }
 
     #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
     pub fn simd(c: &[u8], n: &[u8]) -> (u32, u32) {
         use std::arch::x86_64::*;
         if c.len() < 16 || n.len() < 16 {
@@ -418,6 +450,7 @@ mod scan {
     }
 
     #[cfg(target_arch = "aarch64")]
+    #[inline(always)]
     pub fn simd(c: &[u8], n: &[u8]) -> (u32, u32) {
         use std::arch::aarch64::*;
         if c.len() < 16 || n.len() < 16 {

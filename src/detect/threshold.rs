@@ -176,6 +176,7 @@ impl Compare {
     }
 }
 
+crate::cpu::multiversion! {
 /// Threshold image rows `y0..y0 + n` into `out` (whole padded rows of `stride`, starting at
 /// padded row `y0 + 1`). `cols` is this band's padded column-sum row (`w + 2r`), `sums` its
 /// `u32` box-sum row (`w`, wide windows only).
@@ -225,10 +226,11 @@ fn rows(
         }
     }
 }
+}
 
 /// Move the column sums down one row: `cols[x] += enter[x] − leave[x]` (exact: every
 /// column sum is ≥ 0 and < 2^16 before and after).
-#[inline]
+#[inline(always)]
 fn slide(cols: &mut [u16], enter: &[u8], leave: &[u8]) {
     for ((s, &a), &b) in cols.iter_mut().zip(enter).zip(leave) {
         *s = s.wrapping_add(a as u16).wrapping_sub(b as u16);
@@ -241,7 +243,7 @@ const LANES: usize = 16;
 /// Horizontal box of `2R + 1` column sums and the compare, all in `u16`, in blocks of
 /// [`LANES`] pixels (the last block overlaps the one before; rows narrower than a block go
 /// through [`narrow_scalar`]). `cols` holds `w + 2R` padded column sums.
-#[inline]
+#[inline(always)]
 fn narrow<const R: usize>(cols: &[u16], row: &[u8], cmp: Compare, out: &mut [u8]) {
     let w = row.len();
     if w < LANES || !simd::AVAILABLE {
@@ -354,7 +356,7 @@ mod simd {
 /// quarters of the row, so the adds do not wait on each other), then the compare in `f32`
 /// lanes: every sum and `p·area` is below 2^24, so they are exact, and a rounded `k` or
 /// `p·area + k` beyond ±2^24 still lands on the same side of every sum.
-#[inline]
+#[inline(always)]
 fn wide(cols: &[u16], sums: &mut [u32], win: usize, row: &[u8], cmp: Compare, out: &mut [u8]) {
     let w = row.len();
     let sums = &mut sums[..w];
