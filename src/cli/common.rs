@@ -24,9 +24,10 @@ pub struct DetectorArgs {
     #[arg(long, value_name = "RATE")]
     pub error_correction_rate: Option<f64>,
     /// Adaptive-threshold window sizes MIN,MAX,STEP in pixels (OpenCV's
-    /// adaptiveThreshWinSizeMin/Max/Step; default 5,25,10); fewer windows are faster, more find
-    /// more markers. OpenCV's 3,23,10 with --half-resolution-min-window 17 finds a few more
-    /// markers under 30 px for about 1.4x the time.
+    /// adaptiveThreshWinSizeMin/Max/Step; default 5,21,16: the windows 5 and 21); fewer windows
+    /// are faster, more find more markers. 5,25,10 finds slightly more on real photos for 1.2x
+    /// the time; OpenCV's 3,23,10 with --half-resolution-min-window 17 a few more markers under
+    /// 30 px for about 1.5x the time.
     #[arg(long, value_name = "MIN,MAX,STEP", value_parser = parse_windows)]
     pub thresh_windows: Option<(usize, usize, usize)>,
     /// A pixel is a candidate border pixel when it is at least this much darker than the mean of

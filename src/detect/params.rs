@@ -21,17 +21,19 @@ pub enum CornerRefinement {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DetectorParams {
     /// Smallest adaptive-threshold window (odd, ≥ 3). The image is thresholded once per window
-    /// size from min to max in `step` increments (OpenCV: 3, 13, 23). Here 5, 15, 25, with only
-    /// the 5 px window at full resolution (see `half_resolution_min_window`): one full-resolution
-    /// pass is what makes this detector five times faster than OpenCV. Measured (recall on the
-    /// rendered sets of 500 DICT_4X4_50 markers at 640x480 / 200 DICT_6X6_250 at 1280x720, in
-    /// brackets markers under 30 px; GT tags found on the three AprilTag photos):
-    /// these defaults 0.972 (0.908) / 0.940 (0.774), 38 tags; OpenCV 0.954 (0.850) / 0.940
-    /// (0.774), 36; OpenCV's windows with 3 and 13 at full resolution 0.976 (0.922) / 0.950
-    /// (0.811), 40, for about 1.4× the time; 3 full + 13, 23 half 0.970 / 0.935 (below OpenCV);
-    /// a 7 px full-resolution window 0.964 (0.882), 34 tags. The full-resolution window decides
-    /// the small markers; extra half-resolution windows (5, 11, 17, 23 or 5, 13, 21, 29) change
-    /// nothing on these sets.
+    /// size from min to max in `step` increments (OpenCV: 3, 13, 23). Here two windows, 5 and
+    /// 21, the 5 px one at full resolution and the 21 px one on the half-resolution frame (see
+    /// `half_resolution_min_window`): one full-resolution pass is what makes this detector five
+    /// times faster than OpenCV. Measured (recall on the rendered sets of 500 DICT_4X4_50
+    /// markers at 640x480 / 200 DICT_6X6_250 at 1280x720, in brackets markers under 30 px; GT
+    /// tags found on the three AprilTag photos): these defaults 0.972 (0.908) / 0.940 (0.774),
+    /// 37 tags; OpenCV 0.954 (0.850) / 0.940 (0.774), 36; three windows 5, 15, 25 (the
+    /// previous default, 1.2× the time) the same recall and corners, 38 tags; a second window
+    /// of 15 instead of 21 36 tags, of 17–27 37; OpenCV's windows with 3 and 13 at full
+    /// resolution 0.976 (0.922) / 0.950 (0.811), 40 tags, for about 1.5× the time; 3 full +
+    /// 13, 23 half 0.970 / 0.935 (below OpenCV); a 7 px full-resolution window 0.964 (0.882),
+    /// 34 tags. The full-resolution window decides the small markers; more half-resolution
+    /// windows (5, 11, 17, 23 or 5, 13, 21, 29) change nothing on the rendered sets.
     pub adaptive_thresh_win_size_min: usize,
     /// Largest adaptive-threshold window (odd, ≤ 255; box sums are kept in 16 bits).
     pub adaptive_thresh_win_size_max: usize,
@@ -98,8 +100,8 @@ impl Default for DetectorParams {
     fn default() -> Self {
         Self {
             adaptive_thresh_win_size_min: 5,
-            adaptive_thresh_win_size_max: 25,
-            adaptive_thresh_win_size_step: 10,
+            adaptive_thresh_win_size_max: 21,
+            adaptive_thresh_win_size_step: 16,
             adaptive_thresh_constant: 7.0,
             half_resolution_min_window: 15,
             min_marker_perimeter_rate: 0.03,

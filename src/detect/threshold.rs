@@ -251,6 +251,12 @@ fn narrow<const R: usize>(cols: &[u16], row: &[u8], cmp: Compare, out: &mut [u8]
         return;
     }
     let k = cmp.narrow();
+    #[cfg(target_arch = "x86_64")]
+    if w >= 2 * LANES && crate::cpu::x86_64_v3() {
+        // SAFETY: the CPU has AVX2.
+        unsafe { simd::narrow_avx2::<R>(cols, row, k, out) };
+        return;
+    }
     let mut x = 0;
     loop {
         let x0 = x.min(w - LANES);
@@ -318,6 +324,51 @@ mod simd {
             let dh = dark(_mm_unpackhi_epi8(px, z), hi);
             let res = _mm_and_si128(_mm_packs_epi16(dl, dh), _mm_set1_epi8(1));
             _mm_storeu_si128(out.as_mut_ptr() as *mut __m128i, res);
+        }
+    }
+
+    /// [`super::narrow`] 32 pixels at a time with AVX2 (the same lane arithmetic as
+    /// [`block`], twice as wide); rows of at least 32 pixels.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    pub fn narrow_avx2<const R: usize>(cols: &[u16], row: &[u8], k: [u16; 3], out: &mut [u8]) {
+        use std::arch::x86_64::*;
+        const L: usize = 2 * LANES;
+        let w = row.len();
+        assert!(w >= L && out.len() >= w && cols.len() >= w + 2 * R);
+        let [area, kpos, kneg] = k.map(|v| _mm256_set1_epi16(v as i16));
+        let (z, one) = (_mm256_setzero_si256(), _mm256_set1_epi8(1));
+        let mut x = 0;
+        loop {
+            // The last block overlaps the one before.
+            let x0 = x.min(w - L);
+            // SAFETY: the loads read cols[x0 + j..x0 + j + 32] for j ≤ 2R and row[x0..x0 + 32],
+            // the store writes out[x0..x0 + 32]; x0 + 32 ≤ w, all in bounds by the assert.
+            unsafe {
+                let c = cols.as_ptr().add(x0);
+                let mut lo = _mm256_loadu_si256(c as *const __m256i);
+                let mut hi = _mm256_loadu_si256(c.add(16) as *const __m256i);
+                for j in 1..2 * R + 1 {
+                    lo = _mm256_add_epi16(lo, _mm256_loadu_si256(c.add(j) as *const __m256i));
+                    hi = _mm256_add_epi16(hi, _mm256_loadu_si256(c.add(j + 16) as *const __m256i));
+                }
+                let px = row.as_ptr().add(x0);
+                let pl = _mm256_cvtepu8_epi16(_mm_loadu_si128(px as *const __m128i));
+                let ph = _mm256_cvtepu8_epi16(_mm_loadu_si128(px.add(16) as *const __m128i));
+                let dark = |p: __m256i, s: __m256i| {
+                    let a = _mm256_adds_epu16(_mm256_mullo_epi16(p, area), kpos);
+                    let b = _mm256_adds_epu16(s, kneg);
+                    _mm256_cmpeq_epi16(_mm256_subs_epu16(a, b), z)
+                };
+                // packs works per 128-bit lane: put the quarters back in order.
+                let packed = _mm256_packs_epi16(dark(pl, lo), dark(ph, hi));
+                let res = _mm256_and_si256(_mm256_permute4x64_epi64::<0b11_01_10_00>(packed), one);
+                _mm256_storeu_si256(out.as_mut_ptr().add(x0) as *mut __m256i, res);
+            }
+            x += L;
+            if x >= w {
+                break;
+            }
         }
     }
 
@@ -524,7 +575,7 @@ mod tests {
     #[test]
     fn simd_rows_equal_scalar() {
         fn check<const R: usize>(seed: &mut u64) {
-            for w in [16usize, 17, 31, 32, 33, 50] {
+            for w in [16usize, 17, 31, 32, 33, 50, 64, 65, 97] {
                 let cols: Vec<u16> = (0..w + 2 * R)
                     .map(|_| (lcg(seed) as u16) << 8 | lcg(seed) as u16)
                     .map(|v| v % ((2 * R as u16 + 1) * 255 + 1))
