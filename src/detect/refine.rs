@@ -13,6 +13,13 @@ use crate::image::ImageView;
 
 /// Largest number of edge points per side.
 const MAX_POINTS: usize = 32;
+/// Largest number of edge points per side in the first round, which only has to bring the
+/// lines within a fraction of a pixel for the second. Measured: 12 instead of 32 gives the same
+/// recall and corners on the rendered sets (RMS 0.118 px at 640x480, 0.150 → 0.151 px at
+/// 1280x720) and on the tutorial photos, in 0.64 of the refinement time; 8 let an occluding
+/// finger pull a corner of the occluded tutorial photo 2 px off (too few points for the
+/// outlier rejection).
+const FIRST_ROUND_POINTS: usize = 12;
 
 /// Refine `corners` (clockwise on screen, on the marker's outer edge to within about a pixel).
 /// `cells` is the number of cells per side (data + border), which bounds how far to search
@@ -95,7 +102,12 @@ fn fit_side(
     if usable <= 0.5 {
         return None;
     }
-    let npts = ((usable / 1.5) as usize).clamp(3, MAX_POINTS);
+    let cap = if round == 0 {
+        FIRST_ROUND_POINTS
+    } else {
+        MAX_POINTS
+    };
+    let npts = ((usable / 1.5) as usize).clamp(3, cap);
     let mut pts = [[0f32; 2]; MAX_POINTS];
     let mut count = 0;
     let mut prof = [0f32; 2 * 12 + 1];
