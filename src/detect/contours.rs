@@ -85,10 +85,10 @@ const DY: [isize; 8] = [0, -1, -1, -1, 0, 1, 1, 1];
 /// E, SW, S, SE.
 const RASTER_BIT: [u8; 8] = [4, 2, 1, 0, 3, 5, 6, 7];
 
-/// `NEXT[s << 8 | m]`: searching counter-clockwise from direction `s + 1` around a pixel whose
+/// `NEXT[s][m]`: searching counter-clockwise from direction `s + 1` around a pixel whose
 /// dark neighbours are `m`, the first dark direction (bits 0–2), and whether the search passed
 /// the east neighbour and found it light (bit 3) — exactly Suzuki's step 3.4, precomputed.
-static NEXT: [u8; 2048] = next_table();
+static NEXT: [[u8; 256]; 8] = next_table();
 
 /// `FIRST_CLOCKWISE[hole][m]`: searching clockwise from the light neighbour (west for an outer
 /// border, east for a hole) around a pixel whose dark neighbours are `m`, the first dark
@@ -113,8 +113,8 @@ const fn first_table(s_light: usize) -> [u8; 256] {
     t
 }
 
-const fn next_table() -> [u8; 2048] {
-    let mut t = [0u8; 2048];
+const fn next_table() -> [[u8; 256]; 8] {
+    let mut t = [[0u8; 256]; 8];
     let mut s_end = 0;
     while s_end < 8 {
         let mut m = 0;
@@ -132,7 +132,7 @@ const fn next_table() -> [u8; 2048] {
             }
             // The search wrapped past east (direction 0) and east itself was light.
             let east = found != 0 && found <= s_end && m != 0;
-            t[s_end << 8 | m] = found as u8 | (east as u8) << 3;
+            t[s_end][m] = found as u8 | (east as u8) << 3;
             m += 1;
         }
         s_end += 1;
@@ -293,28 +293,29 @@ fn find_borders(c: &mut Contours, bin: BinaryImage<'_>, filter: &BorderFilter) {
 struct Follower {
     stride: usize,
     offs: [isize; 8],
-    /// [`NEXT`] with the step folded in: `index offset << 12 | next entry direction << 8 |
-    /// east << 3 | direction`, where the next entry direction (the way back) is `direction + 4`.
-    steps: Vec<i32>,
+    /// `step[s][m]`: the padded-index offset to the next border pixel, [`NEXT`]`[s][m]`'s
+    /// direction as a step. Kept apart from [`NEXT`] (rather than packed into one entry) so
+    /// that a step's chain of dependent operations is two loads and an add: load the
+    /// neighbourhood, load the offset (the row `step[s]` is known a step ahead), add.
+    step: Option<Box<[[i32; 256]; 8]>>,
 }
 
-/// Widest row stride whose neighbour offsets fit [`Follower::steps`]' entries.
-const MAX_STRIDE: usize = (1 << 18) - 2;
+/// Widest row stride whose neighbour offsets fit [`Follower::step`]'s `i32` entries.
+const MAX_STRIDE: usize = (i32::MAX / 2) as usize;
 
 impl Follower {
     fn set_stride(&mut self, stride: usize) {
-        if self.stride == stride && self.steps.len() == NEXT.len() {
+        if self.stride == stride && self.step.is_some() {
             return;
         }
         self.stride = stride;
         self.offs = std::array::from_fn(|k| DY[k] * stride as isize + DX[k]);
-        self.steps.clear();
-        if stride <= MAX_STRIDE {
-            self.steps.extend(NEXT.iter().map(|&e| {
-                let dir = (e & 7) as usize;
-                (self.offs[dir] as i32) << 12 | (((dir + 4) & 7) as i32) << 8 | e as i32
-            }));
-        }
+        self.step = (stride <= MAX_STRIDE).then(|| {
+            let offs = self.offs;
+            Box::new(std::array::from_fn(|s| {
+                std::array::from_fn(|m| offs[(NEXT[s][m] & 7) as usize] as i32)
+            }))
+        });
     }
 
     /// Follow one border starting at padded index `i0` (Suzuki's steps 3.1–3.5), mark it, and
@@ -343,10 +344,12 @@ impl Follower {
             || i0 < stride + 1
             || i0 + stride + 1 >= data.len()
             || neighbours.len() != data.len()
-            || self.steps.len() != NEXT.len()
         {
             return 0;
         }
+        let Some(step) = self.step.as_deref() else {
+            return 0;
+        };
         let (mut x, mut y) = ((i0 % stride) as i32 - 1, (i0 / stride) as i32 - 1);
         // Look clockwise from the light neighbour (west for an outer border, east for a hole)
         // for the first dark one.
@@ -360,30 +363,30 @@ impl Follower {
             return 1;
         };
         let i1 = i0 as isize + self.offs[s1];
-        let (i0, mut i3, mut s) = (i0 as isize, i0 as isize, s1 << 8);
-        let steps = &self.steps[..NEXT.len()];
+        let (i0, mut i3, mut s) = (i0 as isize, i0 as isize, s1);
         let mut len = 0;
         loop {
             // Counter-clockwise from the previous border pixel to the next dark neighbour.
             // Every step goes to a dark pixel, and dark pixels are interior (zero frame), so
             // `i3` stays inside the image (the accesses are still checked).
             let m = neighbours.get(i3 as usize).copied().unwrap_or(0) as usize;
-            let e = steps[s | m];
+            let (e, off) = (NEXT[s][m], step[s][m]);
             if let Some(v) = data.get_mut(i3 as usize) {
-                *v = (*v).max(2 + (e >> 3 & 1) as u8);
+                *v = (*v).max(2 + (e >> 3 & 1));
             }
             len += 1;
             if STORE && len <= max_points {
                 out.push([x, y]);
             }
-            let i4 = i3 + (e >> 12) as isize;
+            let i4 = i3 + off as isize;
             if i4 == i0 && i3 == i1 {
                 return len;
             }
             i3 = i4;
-            s = (e & 0x700) as usize;
+            let d = (e & 7) as usize;
+            // The next search starts from the way back.
+            s = (d + 4) & 7;
             if STORE {
-                let d = (e & 7) as usize;
                 x += DX[d] as i32;
                 y += DY[d] as i32;
             }
