@@ -40,6 +40,8 @@ pub struct DecodeParams {
 #[derive(Clone, Copy, Debug)]
 pub struct SquareToQuad {
     m: [f32; 8],
+    /// The quad's bounding box: x min, x max, y min, y max.
+    bbox: [f32; 4],
 }
 
 impl SquareToQuad {
@@ -67,9 +69,23 @@ impl SquareToQuad {
         if m.iter().any(|v| !v.is_finite()) {
             return None;
         }
+        let bbox = [
+            q.iter().map(|p| p[0]).fold(f32::INFINITY, f32::min),
+            q.iter().map(|p| p[0]).fold(f32::NEG_INFINITY, f32::max),
+            q.iter().map(|p| p[1]).fold(f32::INFINITY, f32::min),
+            q.iter().map(|p| p[1]).fold(f32::NEG_INFINITY, f32::max),
+        ];
         Some(Self {
             m: m.map(|v| v as f32),
+            bbox,
         })
+    }
+
+    /// The quad (and so every point the unit square maps to, for a convex quad) lies in
+    /// `[0, w − 2] × [0, h − 2]`, with a pixel to spare for rounding.
+    pub fn corners_inside(&self, w: usize, h: usize) -> bool {
+        let [x0, x1, y0, y1] = self.bbox;
+        x0 >= 1.0 && y0 >= 1.0 && x1 <= w as f32 - 3.0 && y1 <= h as f32 - 3.0
     }
 
     #[inline]
@@ -175,24 +191,14 @@ fn read_bits(
         return None;
     }
     let mut cells = [0f32; MAX_GRID * MAX_GRID];
-    let s = p.samples_per_cell.max(1);
-    let inv_m = 1.0 / m as f32;
-    let span = (1.0 - 2.0 * p.margin) / s as f32;
-    let norm = 1.0 / (s * s) as f32;
-    for r in 0..m {
-        for c in 0..m {
-            let mut acc = 0.0;
-            for i in 0..s {
-                let v = (r as f32 + p.margin + (i as f32 + 0.5) * span) * inv_m;
-                for j in 0..s {
-                    let u = (c as f32 + p.margin + (j as f32 + 0.5) * span) * inv_m;
-                    let q = h.map(u, v);
-                    acc += sample(&img, q[0], q[1]);
-                }
-            }
-            cells[r * m + c] = acc * norm;
-        }
-    }
+    read_cells(
+        img,
+        h,
+        m,
+        p.samples_per_cell.max(1),
+        p.margin,
+        &mut cells[..m * m],
+    );
     let cells = &cells[..m * m];
     let thr = otsu(cells, p.min_std_dev)?;
     let is_border = |r: usize, c: usize| r < b || c < b || r >= m - b || c >= m - b;
@@ -224,6 +230,87 @@ fn read_bits(
         }
     }
     Some((code, inverted))
+}
+
+/// The mean of each cell of the `m × m` grid, from `s × s` samples per cell (a margin of the
+/// cell ignored on every side), into `cells` (row-major).
+///
+/// Written for speed (this is most of decoding): the sample coordinates of a grid row are
+/// computed once, the projective map's terms that depend on the row only once per sample row,
+/// one division per sample (`1/w`, then two products), and when the quad lies inside the image
+/// with a pixel to spare — so every sample does — the bilinear sample skips the clamping.
+fn read_cells(
+    img: ImageView<'_>,
+    h: &SquareToQuad,
+    m: usize,
+    s: usize,
+    margin: f32,
+    cells: &mut [f32],
+) {
+    // `samples_per_cell` is at most 16 (`DetectorParams::validate`).
+    const MAX_SAMPLES: usize = MAX_GRID * 16;
+    let s = s.min(16);
+    let n = m * s;
+    if m == 0 || m > MAX_GRID || cells.len() < m * m {
+        return;
+    }
+    let inv_m = 1.0 / m as f32;
+    let span = (1.0 - 2.0 * margin) / s as f32;
+    let norm = 1.0 / (s * s) as f32;
+    // Grid coordinate of sample k along a side (cell k / s, sub-sample k % s).
+    let mut t = [0f32; MAX_SAMPLES];
+    for (k, v) in t[..n].iter_mut().enumerate() {
+        *v = ((k / s) as f32 + margin + ((k % s) as f32 + 0.5) * span) * inv_m;
+    }
+    let t = &t[..n];
+    let hm = &h.m;
+    let inside = h.corners_inside(img.width(), img.height());
+    cells[..m * m].fill(0.0);
+    for (rk, &v) in t.iter().enumerate() {
+        let row = &mut cells[(rk / s) * m..(rk / s + 1) * m];
+        let (bx, by, bw) = (hm[1] * v + hm[2], hm[4] * v + hm[5], hm[7] * v + 1.0);
+        for (ck, &u) in t.iter().enumerate() {
+            let w = hm[6] * u + bw;
+            let w = if w.abs() < 1e-6 { 1e-6 } else { w };
+            let iw = 1.0 / w;
+            let (x, y) = ((hm[0] * u + bx) * iw, (hm[3] * u + by) * iw);
+            let val = if inside {
+                sample_inside(&img, x, y)
+            } else {
+                sample(&img, x, y)
+            };
+            row[ck / s] += val;
+        }
+    }
+    for c in &mut cells[..m * m] {
+        *c *= norm;
+    }
+}
+
+/// [`sample`] for a point known to lie in `[0, w − 2] × [0, h − 2]` (no clamping; a point
+/// outside still gets [`sample`]'s answer, never a panic).
+#[inline(always)]
+fn sample_inside(img: &ImageView<'_>, x: f32, y: f32) -> f32 {
+    // Negative or NaN truncates to 0 and then fails the range checks below.
+    if !(x >= 0.0 && y >= 0.0) {
+        return sample(img, x, y);
+    }
+    let (x0, y0) = (x as usize, y as usize);
+    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    let (data, stride) = (img.data(), img.stride());
+    let i = y0 * stride + x0;
+    match (
+        x0 + 1 < img.width() && y0 + 1 < img.height(),
+        data.get(i..i + 2),
+        data.get(i + stride..i + stride + 2),
+    ) {
+        (true, Some(r0), Some(r1)) => {
+            let top = r0[0] as f32 + (r0[1] as f32 - r0[0] as f32) * fx;
+            let bot = r1[0] as f32 + (r1[1] as f32 - r1[0] as f32) * fx;
+            top + (bot - top) * fy
+        }
+        _ => sample(img, x, y),
+    }
 }
 
 /// Otsu's threshold of a small set of values (the cell means), or `None` when their standard
@@ -302,6 +389,64 @@ mod tests {
                 (sample(&v, x, y) - v.sample_bilinear(x, y)).abs() < 1e-3,
                 "{x} {y}"
             );
+        }
+    }
+
+    #[test]
+    fn fast_cell_reading_equals_the_direct_one() {
+        let (w, h) = (40, 30);
+        let data: Vec<u8> = (0..w * h).map(|i| ((i * 7919) % 251) as u8).collect();
+        let img = crate::image::GrayImage::from_vec(w, h, data).unwrap();
+        let v = img.view().unwrap();
+        // Unclamped sampling wherever it applies, and the clamped answer everywhere else.
+        for (x, y) in [
+            (0.0, 0.0),
+            (3.3, 7.9),
+            (38.0, 28.0),
+            (38.5, 1.0),
+            (39.0, 5.0),
+            (-1.0, 2.0),
+            (5.0, 29.5),
+            (f32::NAN, 1.0),
+        ] {
+            assert!(
+                (sample_inside(&v, x, y) - sample(&v, x, y)).abs() < 1e-4,
+                "{x} {y}"
+            );
+        }
+        // A quad inside the image and one hanging over its edge.
+        for q in [
+            [[5.0, 4.0], [30.2, 6.1], [28.7, 25.3], [6.6, 22.0]],
+            [[-8.0, 4.0], [30.2, -6.1], [48.7, 25.3], [6.6, 42.0]],
+        ] {
+            let hq = SquareToQuad::new(&q).unwrap();
+            for (m, s, margin) in [(8usize, 2usize, 0.13f32), (6, 3, 0.0), (10, 1, 0.2)] {
+                let mut got = [0f32; MAX_GRID * MAX_GRID];
+                read_cells(v, &hq, m, s, margin, &mut got[..m * m]);
+                for r in 0..m {
+                    for c in 0..m {
+                        let mut acc = 0.0;
+                        for i in 0..s {
+                            for j in 0..s {
+                                let sub = |k: usize, a: usize| {
+                                    (k as f32
+                                        + margin
+                                        + (a as f32 + 0.5) * (1.0 - 2.0 * margin) / s as f32)
+                                        / m as f32
+                                };
+                                let p = hq.map(sub(c, j), sub(r, i));
+                                acc += sample(&v, p[0], p[1]);
+                            }
+                        }
+                        let want = acc / (s * s) as f32;
+                        assert!(
+                            (got[r * m + c] - want).abs() < 1e-2,
+                            "{m} {s} {r} {c}: {} vs {want}",
+                            got[r * m + c]
+                        );
+                    }
+                }
+            }
         }
     }
 }
