@@ -288,6 +288,7 @@ fn narrow_scalar<const R: usize>(cols: &[u16], row: &[u8], cmp: Compare, out: &m
 /// byte output of the compare, so it is written out. SSE2 on x86_64 and NEON on aarch64 are
 /// part of those targets' baselines (chosen at compile time); elsewhere the scalar path runs.
 mod simd {
+    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
     use super::LANES;
 
     #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
