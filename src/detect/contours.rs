@@ -310,12 +310,18 @@ impl Follower {
         }
         self.stride = stride;
         self.offs = std::array::from_fn(|k| DY[k] * stride as isize + DX[k]);
-        self.step = (stride <= MAX_STRIDE).then(|| {
-            let offs = self.offs;
-            Box::new(std::array::from_fn(|s| {
-                std::array::from_fn(|m| offs[(NEXT[s][m] & 7) as usize] as i32)
-            }))
-        });
+        if stride > MAX_STRIDE {
+            self.step = None;
+            return;
+        }
+        // Rewritten in place: the detector switches between two strides every frame (full and
+        // half resolution) and must not allocate for it.
+        let step = self.step.get_or_insert_with(|| Box::new([[0; 256]; 8]));
+        for (s, row) in step.iter_mut().enumerate() {
+            for (m, v) in row.iter_mut().enumerate() {
+                *v = self.offs[(NEXT[s][m] & 7) as usize] as i32;
+            }
+        }
     }
 
     /// Follow one border starting at padded index `i0` (Suzuki's steps 3.1–3.5), mark it, and
