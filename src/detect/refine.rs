@@ -16,10 +16,11 @@ const MAX_POINTS: usize = 32;
 /// Largest number of edge points per side in the first round, which only has to bring the
 /// lines within a fraction of a pixel for the second. Measured: 12 instead of 32 gives the same
 /// recall and corners on the rendered sets (RMS 0.118 px at 640x480, 0.150 → 0.151 px at
-/// 1280x720) and on the tutorial photos, in 0.64 of the refinement time; 8 let an occluding
-/// finger pull a corner of the occluded tutorial photo 2 px off (too few points for the
-/// outlier rejection).
-const FIRST_ROUND_POINTS: usize = 12;
+/// 1280x720) and on the tutorial photos, in 0.64 of the refinement time; but 8 let an occluding
+/// finger pull a corner of the occluded tutorial photo 2 px off (too few points for the outlier
+/// rejection), and on the hardest frame of the synthetic `run` test the position error was
+/// 0.0995 m with 32, 0.1004 m with 12 and 0.098 m with 16: 16 keeps a margin.
+const FIRST_ROUND_POINTS: usize = 16;
 
 /// Refine `corners` (clockwise on screen, on the marker's outer edge to within about a pixel).
 /// `cells` is the number of cells per side (data + border), which bounds how far to search
