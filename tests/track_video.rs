@@ -90,6 +90,8 @@ struct Out {
     search: Search,
     cpu_ms: f64,
     detect_ms: f64,
+    /// Stage times of this frame's searches (ms): threshold, contours, quads, decode, refine.
+    stages_ms: [f64; 5],
 }
 
 fn run(p: &mut Pipeline, walk: &Walk, ks: &[usize], imgs: &[GrayImage]) -> Vec<Out> {
@@ -116,6 +118,11 @@ fn run(p: &mut Pipeline, walk: &Walk, ks: &[usize], imgs: &[GrayImage]) -> Vec<O
                 search: p.tracker.search(),
                 cpu_ms,
                 detect_ms: p.last.detect.as_secs_f64() * 1e3,
+                stages_ms: {
+                    let t = p.tracker.timings();
+                    [t.threshold, t.contours, t.quads, t.decode, t.refine]
+                        .map(|d| d.as_secs_f64() * 1e3)
+                },
             }
         })
         .collect()
@@ -230,6 +237,21 @@ fn thread_cpu_ms() -> f64 {
     ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
 }
 
+/// Mean stage times (ms: threshold, contours, quads, decode, refine) over the frames searched
+/// only around the tracked markers (`tracked`) or over those with a full search.
+fn stage_means(outs: &[Out], tracked: bool) -> Vec<f64> {
+    let sel: Vec<&Out> = outs
+        .iter()
+        .filter(|o| (o.search == Search::Tracked) == tracked)
+        .collect();
+    (0..5)
+        .map(|k| {
+            let m = sel.iter().map(|o| o.stages_ms[k]).sum::<f64>() / sel.len().max(1) as f64;
+            (m * 1e4).round() / 1e4
+        })
+        .collect()
+}
+
 /// `cargo test --release --test track_video -- --ignored --nocapture`
 #[test]
 #[ignore = "measurement (release build, minutes of rendering)"]
@@ -286,6 +308,8 @@ fn track_speed() {
             "markers_found": outs.iter().map(|o| o.markers.len()).sum::<usize>(),
             "full_searches": full,
             "tracked_then_full": outs.iter().filter(|o| o.search == Search::TrackedThenFull).count(),
+            "stage_ms_per_tracked_frame": stage_means(&outs, true),
+            "stage_ms_per_full_frame": stage_means(&outs, false),
         });
         if tracking.enabled {
             let a = agreement(&off, &outs);
