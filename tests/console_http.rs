@@ -25,11 +25,13 @@ fn console_endpoints_match_the_run_and_survive_abuse() {
     assert!(st["latency_ms"]["p99"].as_f64().is_some(), "{st}");
     assert!(st["fix"]["seq"].as_u64().is_some(), "{st}");
 
-    // /config: the synthetic camera and the built-in map.
+    // /config: the synthetic camera, the built-in map and the run's tracking (on by default;
+    // the console once showed the stages' description, which has tracking off).
     let (code, _, body) = get(&addr, "/config");
     assert_eq!(code, 200);
     let cfg: serde_json::Value = serde_json::from_slice(&body).unwrap();
     assert_eq!(cfg["camera"]["width"], 640);
+    assert_eq!(cfg["tracking"]["enabled"], true, "{cfg}");
     assert!(
         cfg["localiser"]["markers"].as_array().unwrap().len() >= 4,
         "{cfg}"

@@ -310,6 +310,7 @@ fn run_loop_with_console_and_three_viewers_does_not_allocate_per_frame() {
             &p.detector,
             &p.camera,
             &p.localiser,
+            p.tracker.params(),
             "repeat".into(),
             vec![],
             None,

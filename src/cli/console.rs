@@ -39,6 +39,7 @@ pub fn start(cfg: &Config, pipe: &Pipeline, ctx: Context) -> anyhow::Result<Opti
         &pipe.detector,
         &pipe.camera,
         &pipe.localiser,
+        pipe.tracker.params(),
         ctx.source,
         ctx.outputs,
         ctx.config_file,

@@ -131,22 +131,25 @@ pub struct ConsoleInfo {
 
 impl ConsoleInfo {
     /// From the built pipeline (the same description a recording stores for replay, without
-    /// the dictionaries' code tables), the source, the outputs and the config file.
+    /// the dictionaries' code tables), the source, the outputs and the config file. `tracking`
+    /// is the pipeline's tracker settings (the stages alone do not hold them).
     pub fn of(
         detector: &Detector,
         camera: &Camera,
         localiser: &Localiser,
+        tracking: &crate::detect::track::TrackParams,
         source: String,
         outputs: Vec<String>,
         config_file: Option<PathBuf>,
     ) -> Self {
-        let setup = crate::record::Setup::of(
+        let mut setup = crate::record::Setup::of(
             detector,
             camera,
             localiser,
             source,
             &crate::record::RecordOptions::new(PathBuf::new()),
         );
+        setup.tracking = tracking.clone();
         let mut config = serde_json::to_value(&setup).unwrap_or(serde_json::Value::Null);
         if let Some(o) = config.as_object_mut() {
             for k in ["version", "frames", "downscale", "dictionaries"] {
