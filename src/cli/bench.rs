@@ -19,8 +19,9 @@ pub enum Bench {
     /// Time marker detection per image: one warm-up, then --iters timed runs.
     ///
     /// Prints per image {"image", "width", "height", "markers", "median_ms", "min_ms",
-    /// "median_cpu_ms", "stage_median_ms"} (the CPU figure is the thread's CPU time, which a busy machine does not
-    /// inflate) and a final summary line. Compare with OpenCV on the same images with
+    /// "median_cpu_ms", "cpu_clock", "stage_median_ms"} (the CPU figure is the thread's CPU time,
+    /// which a busy machine does not inflate; with --threads above 1 it is the whole process's,
+    /// so the pool's workers count too: "cpu_clock" says which) and a final summary line. Compare with OpenCV on the same images with
     /// `python3 scripts/bench_vs_opencv.py --dict D IMAGES…` (same run, ratio reported).
     Detect(BenchDetectArgs),
     /// Time `estimate_marker_pose` over N synthetic markers' corners: one warm-up pass, then
@@ -109,12 +110,20 @@ pub fn run(b: Bench) -> anyhow::Result<ExitCode> {
         let mut times = Vec::with_capacity(iters);
         let mut cpu = Vec::with_capacity(iters);
         let mut stages: [Vec<f64>; 5] = Default::default();
+        // One thread: that thread's CPU time. More: the process's, or the pool's work would be
+        // left out. It also counts workers of the --vs-threads detector that spin for a while
+        // after its call before they sleep: real CPU the run spent, so it stays in.
+        let clock = if args.detector.threads > 1 {
+            CpuClock::Process
+        } else {
+            CpuClock::Thread
+        };
         for _ in 0..iters {
-            let c = thread_cpu_ms();
+            let c = cpu_ms(clock);
             let t = Instant::now();
             let found = detector.detect(view).len();
             times.push(t.elapsed().as_secs_f64() * 1e3);
-            cpu.push(thread_cpu_ms() - c);
+            cpu.push(cpu_ms(clock) - c);
             std::hint::black_box(found);
             if let Some(o) = other.as_mut() {
                 let t = Instant::now();
@@ -139,7 +148,7 @@ pub fn run(b: Bench) -> anyhow::Result<ExitCode> {
         cpu_medians.push(cpu[cpu.len() / 2]);
         let mut row = serde_json::json!({"image": path.display().to_string(), "width": img.width(), "height": img.height(),
                            "markers": n, "median_ms": round3(median), "min_ms": round3(times[0]),
-                           "median_cpu_ms": round3(cpu[cpu.len() / 2]),
+                           "median_cpu_ms": round3(cpu[cpu.len() / 2]), "cpu_clock": clock.name(),
                            "stage_median_ms": {"threshold": stage_ms(s_thr), "contours": stage_ms(s_cont),
                                                "quads": stage_ms(s_quad), "decode": stage_ms(s_dec),
                                                "refine": stage_ms(s_ref)},
@@ -208,15 +217,42 @@ fn default_bench_camera() -> anyhow::Result<Camera> {
     .map_err(|e| anyhow::anyhow!("built-in camera: {e}"))
 }
 
+/// Which CPU time a benchmark reads.
+#[derive(Clone, Copy)]
+enum CpuClock {
+    /// The calling thread's (one-thread runs).
+    Thread,
+    /// Every thread of the process (runs on a worker pool).
+    Process,
+}
+
+impl CpuClock {
+    fn name(self) -> &'static str {
+        match self {
+            CpuClock::Thread => "thread",
+            CpuClock::Process => "process",
+        }
+    }
+}
+
 /// CPU time of the calling thread, ms: on a shared machine wall time includes the time other
 /// processes held the core, which says nothing about the code; NaN where unavailable.
 fn thread_cpu_ms() -> f64 {
+    cpu_ms(CpuClock::Thread)
+}
+
+/// CPU time of `clock`, ms; NaN where unavailable.
+fn cpu_ms(clock: CpuClock) -> f64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_THREAD_CPUTIME_ID is a POSIX clock id.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    let id = match clock {
+        CpuClock::Thread => libc::CLOCK_THREAD_CPUTIME_ID,
+        CpuClock::Process => libc::CLOCK_PROCESS_CPUTIME_ID,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; both ids are POSIX clock ids.
+    let rc = unsafe { libc::clock_gettime(id, &mut ts) };
     if rc != 0 {
         return f64::NAN;
     }
