@@ -217,6 +217,7 @@ fn latency(frames: &Arc<Vec<Frame>>, n: u64, record: bool, console: Option<usize
             &p.detector,
             &p.camera,
             &p.localiser,
+            p.tracker.params(),
             "bench".into(),
             vec![],
             None,

@@ -203,6 +203,9 @@ pub struct TrackingSection {
     pub shrink_rate: Option<f64>,
     /// With no marker tracked: full search every frame (true, default) or at the period only.
     pub idle_full_search: Option<bool>,
+    /// Refine tracked markers from their predicted corners before searching around them
+    /// (default true).
+    pub refine_in_place: Option<bool>,
 }
 
 #[derive(Clone, Debug, Default, Deserialize, PartialEq)]
@@ -488,6 +491,7 @@ impl Config {
             margin_rate: t.margin_rate.unwrap_or(d.margin_rate),
             shrink_rate: t.shrink_rate.unwrap_or(d.shrink_rate),
             idle_full_search: t.idle_full_search.unwrap_or(d.idle_full_search),
+            refine_in_place: t.refine_in_place.unwrap_or(d.refine_in_place),
         };
         p.validate().map_err(|e| crate::invalid!("{e}"))?;
         Ok(p)

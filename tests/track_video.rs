@@ -5,8 +5,8 @@
 //!
 //! - `tracking_finds_what_the_full_search_finds_and_new_markers_within_the_period`: on every
 //!   frame, each marker the full search finds that tracking had on the frame before is found
-//!   by tracking too, corners within 0.05 px; a marker that enters is reported within
-//!   `full_search_ms` of capture time.
+//!   by tracking too, corners within 0.5 px of the full search's and as close to the truth
+//!   (RMS); a marker that enters is reported within `full_search_ms` of capture time.
 //! - `track_speed` (`--ignored`, release): frames per CPU-second on and off, fix rate and
 //!   position error against the truth, worst delay of a new marker; one JSON line (README).
 
@@ -128,6 +128,25 @@ fn run(p: &mut Pipeline, walk: &Walk, ks: &[usize], imgs: &[GrayImage]) -> Vec<O
         .collect()
 }
 
+/// Corner error against the walk's exact corners over every reported marker: (RMS, worst) in
+/// px and the number of markers compared.
+fn corner_error_vs_truth(walk: &Walk, ks: &[usize], outs: &[Out]) -> (f64, f64, usize) {
+    let (mut sum, mut worst, mut n) = (0.0, 0.0f64, 0);
+    for (&k, o) in ks.iter().zip(outs) {
+        let truth: BTreeMap<u32, [[f64; 2]; 4]> = walk.true_corners(k, 0.0).into_iter().collect();
+        for (id, m) in &o.markers {
+            let Some(t) = truth.get(id) else { continue };
+            for (c, t) in m.corners.iter().zip(t) {
+                let e2 = (f64::from(c[0]) - t[0]).powi(2) + (f64::from(c[1]) - t[1]).powi(2);
+                sum += e2;
+                worst = worst.max(e2.sqrt());
+                n += 1;
+            }
+        }
+    }
+    ((sum / n.max(1) as f64).sqrt(), worst, n / 4)
+}
+
 fn max_corner_diff(a: &Marker, b: &Marker) -> f32 {
     (0..4)
         .flat_map(|i| (0..2).map(move |j| (i, j)))
@@ -212,10 +231,23 @@ fn tracking_finds_what_the_full_search_finds_and_new_markers_within_the_period()
         "tracking lost {:?}",
         a.missed_tracked
     );
+    // Tracked markers are refined from their predicted corners rather than from the search's
+    // polygon, so the two refinements end up to a few tenths of a pixel apart (0.23 px on the
+    // 450-frame measurement); what matters is that tracking's corners are as close to the truth.
     assert!(
-        a.worst_corner_px <= 0.05,
+        a.worst_corner_px <= 0.5,
         "corners {} px from the full search",
         a.worst_corner_px
+    );
+    let (rms_off, _, n_off) = corner_error_vs_truth(&walk, &ks, &off);
+    let (rms_on, worst_on, n_on) = corner_error_vs_truth(&walk, &ks, &on);
+    assert!(
+        n_on >= n_off * 9 / 10,
+        "{n_on} markers against truth, {n_off} off"
+    );
+    assert!(
+        rms_on <= rms_off * 1.05 + 0.005,
+        "corner RMS vs truth {rms_on:.4} px tracking, {rms_off:.4} px full search (worst {worst_on:.3})"
     );
     assert!(a.entered >= 1, "a marker enters the stretch");
     assert!(
@@ -279,9 +311,14 @@ fn track_speed() {
         idle_full_search: false,
         ..coarse.clone()
     };
+    let regions = TrackParams {
+        refine_in_place: false,
+        ..params.clone()
+    };
     for (name, tracking) in [
         ("off", TrackParams::off()),
         ("on", params.clone()),
+        ("on_regions_only", regions),
         ("on_coarse", coarse),
         ("on_idle_at_period", idle),
         ("on_coarse_idle_at_period", both),
@@ -296,6 +333,7 @@ fn track_speed() {
         errs.sort_by(f64::total_cmp);
         let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len().max(1) as f64).sqrt();
         let full = outs.iter().filter(|o| o.search != Search::Tracked).count();
+        let (corner_rms, corner_worst, _) = corner_error_vs_truth(&walk, &ks, &outs);
         let fps = outs.len() as f64 / (cpu / 1e3);
         let mut row = serde_json::json!({
             "mode": name,
@@ -306,6 +344,8 @@ fn track_speed() {
             "position_error_m": {"rms": (rms * 1e4).round() / 1e4,
                 "p50": errs.get(errs.len() / 2).map(|e| (e * 1e4).round() / 1e4)},
             "markers_found": outs.iter().map(|o| o.markers.len()).sum::<usize>(),
+            "corner_px_vs_truth": {"rms": (corner_rms * 1e4).round() / 1e4,
+                "worst": (corner_worst * 1e3).round() / 1e3},
             "full_searches": full,
             "tracked_then_full": outs.iter().filter(|o| o.search == Search::TrackedThenFull).count(),
             "stage_ms_per_tracked_frame": stage_means(&outs, true),

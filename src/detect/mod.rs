@@ -210,6 +210,71 @@ impl Detector {
         &self.markers
     }
 
+    /// Video mode's shortcut for a marker of the frame before: refine its corners starting from
+    /// `predicted` (its last corners moved by its motion, in its canonical order) instead of
+    /// searching for it, and read its cells there. `Some` only when the cells read the same
+    /// marker (dictionary, id, rotation and polarity) before and after the refinement, every
+    /// refined corner is within `max_shift_px` of the prediction, and the marker passes the
+    /// full search's size and image-border limits; otherwise the caller searches its region.
+    /// It skips threshold, border following and the quad fit, which were most of a tracked
+    /// frame after the refinement itself (`tests/track_video.rs`). Timings: decode and refine.
+    pub fn refine_tracked(
+        &mut self,
+        img: ImageView<'_>,
+        prev: &Marker,
+        predicted: &[[f32; 2]; 4],
+        max_shift_px: f32,
+    ) -> Option<Marker> {
+        let p = &self.params;
+        self.timings = StageTimings::default();
+        let dp = decode_params(p);
+        let same = |d: &decode::Decoded| d.dict == prev.dict && d.id == prev.id && d.rotation == 0;
+        let t0 = Instant::now();
+        let before = decode::decode(img, predicted, &self.dicts, &dp).filter(same);
+        let t1 = Instant::now();
+        self.timings.decode = t1 - t0;
+        let before = before?;
+        let corners = if p.corner_refinement == CornerRefinement::Lines {
+            let cells = self.dicts.get(prev.dict)?.marker_size + 2 * p.marker_border_bits;
+            refine::refine_corners(img, predicted, cells, !before.inverted, p.edge_gamma as f32)
+        } else {
+            *predicted
+        };
+        let t2 = Instant::now();
+        self.timings.refine = t2 - t1;
+        let moved = corners.iter().zip(predicted).any(|(a, b)| {
+            !((a[0] - b[0]).abs() <= max_shift_px && (a[1] - b[1]).abs() <= max_shift_px)
+        });
+        // The full search's limits: contour length and distance to the image border.
+        let (w, h) = (img.width() as f32, img.height() as f32);
+        let edge = p.min_distance_to_border as f32;
+        let inside = corners.iter().all(|c| {
+            c[0] >= edge && c[1] >= edge && c[0] <= w - 1.0 - edge && c[1] <= h - 1.0 - edge
+        });
+        let perimeter: f32 = (0..4)
+            .map(|i| {
+                let (a, b) = (corners[i], corners[(i + 1) % 4]);
+                ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+            })
+            .sum();
+        let big_enough =
+            f64::from(perimeter) >= 4.0 * p.smallest_marker_px(img.width(), img.height());
+        if moved || !inside || !big_enough {
+            return None;
+        }
+        let after = decode::decode(img, &corners, &self.dicts, &dp)
+            .filter(|d| same(d) && d.inverted == before.inverted);
+        self.timings.decode += t2.elapsed();
+        let after = after?;
+        Some(Marker {
+            id: after.id,
+            dict: after.dict,
+            corners,
+            hamming: after.hamming,
+            confidence: after.confidence,
+        })
+    }
+
     /// [`Self::detect`], also picturing every stage into `out` (see [`debug`]): same stages,
     /// same markers.
     pub fn detect_debug(&mut self, img: ImageView<'_>, out: &mut debug::StageImages) -> &[Marker] {
@@ -308,16 +373,7 @@ impl Detector {
 
         // 4. Decode every candidate (in parallel when asked; the order of results is fixed).
         let t0 = Instant::now();
-        let dp = DecodeParams {
-            border_bits: p.marker_border_bits,
-            samples_per_cell: p.perspective_remove_pixel_per_cell,
-            margin: p.perspective_remove_ignored_margin_per_cell as f32,
-            max_border_error_rate: p.max_erroneous_bits_in_border_rate,
-            min_std_dev: p.min_otsu_std_dev as f32,
-            error_correction_rate: p.error_correction_rate,
-            detect_inverted: p.detect_inverted_marker,
-            min_confidence: p.min_confidence as f32,
-        };
+        let dp = decode_params(p);
         self.decoded.clear();
         self.decoded.resize(self.candidates.len(), None);
         let dicts = &self.dicts;
@@ -419,6 +475,20 @@ impl Detector {
         t.refine = t0.elapsed();
         self.timings = t;
         &self.markers
+    }
+}
+
+/// The decode stage's settings from the detector's.
+fn decode_params(p: &DetectorParams) -> DecodeParams {
+    DecodeParams {
+        border_bits: p.marker_border_bits,
+        samples_per_cell: p.perspective_remove_pixel_per_cell,
+        margin: p.perspective_remove_ignored_margin_per_cell as f32,
+        max_border_error_rate: p.max_erroneous_bits_in_border_rate,
+        min_std_dev: p.min_otsu_std_dev as f32,
+        error_correction_rate: p.error_correction_rate,
+        detect_inverted: p.detect_inverted_marker,
+        min_confidence: p.min_confidence as f32,
     }
 }
 

@@ -18,6 +18,14 @@
 //! border too; a marker lost there is found by the next periodic full search). Every decision depends only on capture times and detections,
 //! never on the wall clock, so a recording replays identically.
 //!
+//! A tracked marker is first refined in place (`refine_in_place`, default): its corners are
+//! refined straight from where its motion predicts them and its cells read there
+//! ([`Detector::refine_tracked`]), with no threshold, border following or quad fit; only when
+//! that fails (cells read another marker, corners moved more than 1.5 px, the marker crossed
+//! the border or size limits) is its region searched. The two refinements start from different
+//! corners and end up to 0.23 px apart on the 450-frame walk, the in-place ones slightly nearer
+//! the truth (`tests/track_video.rs`).
+//!
 //! Buffers are allocated in [`Tracker::new`] for [`MAX_TRACKED`] markers; more markers than
 //! that are searched for in the whole frame (the buffers then grow once to the most markers
 //! seen). No allocation after warm-up, no panics.
@@ -27,6 +35,11 @@ use crate::image::ImageView;
 
 /// Most markers tracked; a frame with more falls back to the full search.
 pub const MAX_TRACKED: usize = 64;
+
+/// Largest corner move (px, each axis) from the predicted position that an in-place refinement
+/// accepts: within the line search's reach (at least 1.5 px, see `refine`), so the corners are
+/// the ones the search around the marker would have refined to.
+const IN_PLACE_MAX_SHIFT_PX: f32 = 1.5;
 
 /// Settings of the tracker (config `[tracking]`, `run --tracking on|off`).
 ///
@@ -54,6 +67,12 @@ pub struct TrackParams {
     /// the period (false: a frame without markers then costs nothing, a marker coming into an
     /// empty view waits up to `full_search_ms`).
     pub idle_full_search: bool,
+    /// Refine a tracked marker's corners straight from where its motion predicts them and read
+    /// its cells there ([`Detector::refine_tracked`]), searching its region only when that
+    /// fails (true in a live run; a recording's setup without the field, made before it
+    /// existed, replays with false, as it was made).
+    #[serde(default)]
+    pub refine_in_place: bool,
 }
 
 impl Default for TrackParams {
@@ -64,6 +83,7 @@ impl Default for TrackParams {
             margin_rate: 0.5,
             shrink_rate: 0.0,
             idle_full_search: true,
+            refine_in_place: true,
         }
     }
 }
@@ -265,6 +285,15 @@ impl Tracker {
         for (m, v) in self.prev.iter().zip(&self.vel) {
             let (mut b, side) = bounds(&m.corners);
             let (dx, dy) = (v[0] * dt, v[1] * dt);
+            if self.params.refine_in_place {
+                let predicted = m.corners.map(|c| [c[0] + dx, c[1] + dy]);
+                let found = det.refine_tracked(img, m, &predicted, IN_PLACE_MAX_SHIFT_PX);
+                add(&mut self.timings, det.timings());
+                if let Some(found) = found {
+                    self.out.push(found);
+                    continue;
+                }
+            }
             // Within a quarter of its side of the border: may be cut off by the next frame.
             let e = edge + 0.25 * side;
             if b[0] + dx < e || b[1] + dy < e || b[2] + dx > w - e || b[3] + dy > h - e {
@@ -465,6 +494,20 @@ mod tests {
             ..TrackParams::default()
         };
         assert!(p.validate().is_err());
+    }
+
+    #[test]
+    fn settings_recorded_before_in_place_refinement_replay_without_it() {
+        // A recording's setup from before the field existed: replayed as it was made.
+        let old: TrackParams = serde_json::from_str(
+            r#"{"enabled":true,"full_search_ms":200.0,"margin_rate":0.5,"shrink_rate":0.0,"idle_full_search":true}"#,
+        )
+        .unwrap();
+        assert!(old.enabled && !old.refine_in_place);
+        assert!(TrackParams::default().refine_in_place);
+        let back: TrackParams =
+            serde_json::from_str(&serde_json::to_string(&TrackParams::default()).unwrap()).unwrap();
+        assert_eq!(back, TrackParams::default());
     }
 
     #[test]
