@@ -165,14 +165,16 @@ fn build(args: BuildArgs) -> anyhow::Result<ExitCode> {
     let map = built.marker_map(&lengths);
     std::fs::write(&args.output, map.to_toml_string())
         .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", args.output.display()))?;
-    if let Some(p) = &args.svg {
-        std::fs::write(p, markerloc::mapping::svg::top_view(&built, &lengths))
-            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", p.display()))?;
-    }
-    if let Some(p) = &args.png {
+    if args.svg.is_some() || args.png.is_some() {
         let tv = markerloc::mapping::svg::TopView::of(&built, &lengths);
-        let (canvas, _) = markerloc::mapping::top_png::render(&tv);
-        markerloc::image::io::save_rgb(canvas.width, canvas.height, canvas.rgb, p)?;
+        if let Some(p) = &args.svg {
+            std::fs::write(p, markerloc::mapping::svg::svg_of(&tv))
+                .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", p.display()))?;
+        }
+        if let Some(p) = &args.png {
+            let (canvas, _) = markerloc::mapping::top_png::render(&tv);
+            markerloc::image::io::save_rgb(canvas.width, canvas.height, canvas.rgb, p)?;
+        }
     }
     let mut report = serde_json::to_value(&built.report)?;
     report["map"] = args.output.display().to_string().into();

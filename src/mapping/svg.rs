@@ -180,7 +180,12 @@ impl TopView {
 
 /// The SVG text of `map`'s top view.
 pub fn top_view(map: &BuiltMap, lengths: &Lengths) -> String {
-    let tv = TopView::of(map, lengths);
+    svg_of(&TopView::of(map, lengths))
+}
+
+/// The SVG of a top view already laid out (`map build` lays it out once for `--svg` and
+/// `--png`).
+pub fn svg_of(tv: &TopView) -> String {
     let (right, fwd, scale) = (tv.right, tv.forward, tv.sigma_scale);
     let (x0, y0, x1, y1) = tv.bounds;
     let mut s = String::new();
