@@ -16,8 +16,9 @@
 //!
 //! Points near the corners are skipped, because there the other side's edge bends the profile;
 //! that is also why this beats a corner-window method like `cornerSubPix` on blurred images.
-//! Two rounds are run (the second with the normals of the first lines and a narrower profile);
-//! a corner that would move implausibly far keeps its previous position.
+//! Two rounds are run (the second with the normals of the first lines and a narrower profile),
+//! three when the first moved a corner by more than half a cell (a far-off start: the wide
+//! round is repeated); a corner that would move implausibly far keeps its previous position.
 
 use crate::image::ImageView;
 use std::sync::OnceLock;
@@ -86,7 +87,14 @@ pub fn refine_corners(
     let self_consistent = table_index(gamma) > 0;
     let mut c = *corners;
     let mut sides: [Side; 4] = std::array::from_fn(|_| Side::default());
-    for round in 0..2 {
+    // Rounds: wide, then narrow. A corner that moved further than half a cell in the wide round
+    // started far off (see `move_limit`), so its lines were fitted to profiles laid along the
+    // wrong sides: the wide round is run once more from where it ended.
+    let mut rounds = [0usize, 1, 1];
+    let mut n_rounds = 2;
+    let mut k = 0;
+    while k < n_rounds {
+        let round = rounds[k];
         let side = (0..4)
             .map(|i| dist(c[i], c[(i + 1) % 4]))
             .fold(f32::INFINITY, f32::min);
@@ -98,20 +106,48 @@ pub fn refine_corners(
         let lines: [Option<Line>; 4] =
             std::array::from_fn(|i| sides[i].fit(lut, dark_inside, self_consistent && round == 0));
         let mut next = c;
+        let mut far = false;
         for i in 0..4 {
             // Corner i is where side i-1 (ending at it) meets side i (starting at it).
             if let (Some(a), Some(b)) = (lines[(i + 3) % 4], lines[i]) {
                 if let Some(p) = intersect(a, b) {
-                    let limit = (0.5 * cell).clamp(1.5, 4.0);
-                    if dist(p, corners[i]) <= limit {
+                    if dist(p, corners[i]) <= move_limit(cell, side, a, b) {
+                        far |= dist(p, c[i]) > near_limit(cell);
                         next[i] = p;
                     }
                 }
             }
         }
         c = next;
+        if k == 0 && far {
+            rounds = [0, 0, 1];
+            n_rounds = 3;
+        }
+        k += 1;
     }
     c
+}
+
+/// Half a cell, 1.5–4 px: how far a corner may always move (see [`move_limit`]).
+fn near_limit(cell: f32) -> f32 {
+    (0.5 * cell).clamp(1.5, 4.0)
+}
+
+/// How far (px) a corner may move from where the refinement started. Within half a cell (1.5–4
+/// px) always: a line pulled by an occluder or the clutter next to the marker must not drag a
+/// corner further. Further, up to an eighth of the shortest side, only where the two sides
+/// cross at 30° or more (a well-conditioned intersection): the polygon of a strongly tilted,
+/// blurred marker found on a coarse pyramid level can put a corner 10+ px from the true one
+/// (a 159 px marker at 4K: 12.8 px), which the half-cell limit kept 4.6 px off although both
+/// side lines were right (`scripts/large_frames.py`).
+fn move_limit(cell: f32, side: f32, a: Line, b: Line) -> f32 {
+    let near = near_limit(cell);
+    let sin = (a.1[0] * b.1[1] - a.1[1] * b.1[0]).abs();
+    if sin >= 0.5 {
+        near.max(0.125 * side)
+    } else {
+        near
+    }
 }
 
 /// A line as a point and a unit direction.
