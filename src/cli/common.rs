@@ -34,6 +34,15 @@ pub struct DetectorArgs {
     /// its window (OpenCV's adaptiveThreshConstant, default 7); higher ignores faint texture.
     #[arg(long, value_name = "GREY")]
     pub thresh_constant: Option<f64>,
+    /// Lower the threshold constant where the local contrast is low: RATE × the grey-level range
+    /// of each 32-px tile and its neighbours, clamped to MIN..--thresh-constant (0 = off).
+    #[arg(long, value_name = "RATE,MIN", value_parser = parse_pair)]
+    pub thresh_contrast: Option<(f64, f64)>,
+    /// Read candidates that fail against one threshold again against local black/white
+    /// levels (border and quiet zone), for shadow edges and glare across a marker; each data
+    /// cell must clear its local threshold by this fraction of the half-contrast (0 = off).
+    #[arg(long, value_name = "CLEARANCE")]
+    pub local_levels: Option<f64>,
     /// Threshold windows at least this wide (px) search on the half-resolution frame (default
     /// 15; faster, but too small a value loses small markers).
     #[arg(long, value_name = "PX")]
@@ -78,6 +87,13 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
     }
     if let Some(c) = a.thresh_constant {
         p.adaptive_thresh_constant = c;
+    }
+    if let Some((rate, min)) = a.thresh_contrast {
+        p.adaptive_thresh_contrast_rate = rate;
+        p.adaptive_thresh_constant_min = min;
+    }
+    if let Some(v) = a.local_levels {
+        p.local_levels_min_clearance = v;
     }
     if let Some(v) = a.half_resolution_min_window {
         p.half_resolution_min_window = v;
@@ -233,4 +249,12 @@ pub fn camera_or_report(
             None
         }
     }
+}
+
+fn parse_pair(s: &str) -> Result<(f64, f64), String> {
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("expected RATE,MIN, got '{s}'"))?;
+    let f = |v: &str| v.trim().parse::<f64>().map_err(|e| format!("'{v}': {e}"));
+    Ok((f(a)?, f(b)?))
 }

@@ -275,6 +275,8 @@ fn marker_pose(args: &Args) -> anyhow::Result<MarkerView> {
         min_confidence: None,
         min_marker_px: None,
         thresh_constant: None,
+        thresh_contrast: None,
+        local_levels: None,
         no_refine: false,
         edge_gamma: None,
     };

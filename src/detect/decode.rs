@@ -37,6 +37,9 @@ pub struct DecodeParams {
     pub detect_inverted: bool,
     /// Candidates whose confidence is below this are rejected.
     pub min_confidence: f32,
+    /// When the one-threshold reading finds no code, read the cells again against local levels
+    /// (see [`read_bits_local`]); 0 = off, else the clearance every data cell needs there.
+    pub local_levels_min_clearance: f32,
 }
 
 /// A projective map from the marker grid square `[0,1]²` to the image (Heckbert's closed form of
@@ -159,13 +162,28 @@ pub fn decode(
     p: &DecodeParams,
 ) -> Option<Decoded> {
     let h = SquareToQuad::new(corners)?;
+    let best = decode_with(img, &h, dicts, p, read_bits);
+    if best.is_some() || p.local_levels_min_clearance <= 0.0 {
+        return best;
+    }
+    decode_with(img, &h, dicts, p, read_bits_local)
+}
+
+/// [`decode`] with one way of reading the cells.
+fn decode_with(
+    img: ImageView<'_>,
+    h: &SquareToQuad,
+    dicts: &[Dictionary],
+    p: &DecodeParams,
+    read: fn(ImageView<'_>, &SquareToQuad, usize, &DecodeParams) -> Option<Cells>,
+) -> Option<Decoded> {
     let mut best: Option<Decoded> = None;
     let mut last_size = 0usize;
     let mut bits: Option<Cells> = None;
     for (di, d) in dicts.iter().enumerate() {
         let n = d.marker_size;
         if n != last_size {
-            bits = read_bits(img, &h, n, p);
+            bits = read(img, h, n, p);
             last_size = n;
         }
         let Some(cells) = bits else {
@@ -295,6 +313,128 @@ fn read_bits(img: ImageView<'_>, h: &SquareToQuad, n: usize, p: &DecodeParams) -
         code,
         inverted,
         clean: clearance(cells, thr) - border_wrong as f32,
+        cells: m * m,
+    })
+}
+
+/// Read the grid against levels that vary across the marker, for light that changes within
+/// it: a cast shadow's edge across the marker, or a glare spot whose side is clipped white.
+/// One threshold for all cells (Otsu in [`read_bits`]) then splits the border itself (the lit
+/// black reads white against the shadowed white, or the black under the glare reads white),
+/// so the marker fails the border test although each cell is clear against its neighbours.
+///
+/// The black level is known all round the marker: the border cells. The white level is read
+/// just outside, in the quiet zone (a ring one cell wide around the border, which an ArUco
+/// print needs for its outer contour). Each is carried inside by a Coons
+/// patch (the bilinear blend of the four sides, exact for levels that vary linearly, and close
+/// for a straight shadow edge), and a cell is white when it is above the mean of its two levels.
+/// Without a global split to lean on, a candidate must be clear-cut to pass: every border cell
+/// at least `min_std_dev` darker than the quiet zone beside it, and every data cell at least
+/// `local_levels_min_clearance` of the local half-contrast away from its threshold (clutter
+/// that happens to form a code has grey cells). Dark-bordered markers only.
+fn read_bits_local(
+    img: ImageView<'_>,
+    h: &SquareToQuad,
+    n: usize,
+    p: &DecodeParams,
+) -> Option<Cells> {
+    let b = p.border_bits;
+    let m = n + 2 * b;
+    if m + 2 > MAX_GRID || n == 0 || n > 8 {
+        return None;
+    }
+    // The grid with its ring: cells of the (m + 2)-grid on the quad grown by one cell each way.
+    let e = 1.0 / m as f32;
+    let grown = [
+        h.map(-e, -e),
+        h.map(1.0 + e, -e),
+        h.map(1.0 + e, 1.0 + e),
+        h.map(-e, 1.0 + e),
+    ];
+    let g = SquareToQuad::new(&grown)?;
+    let mg = m + 2;
+    let mut cells = [0f32; MAX_GRID * MAX_GRID];
+    read_cells(
+        img,
+        &g,
+        mg,
+        p.samples_per_cell.max(1),
+        p.margin,
+        &mut cells[..mg * mg],
+    );
+    // The ring cells are read like every cell (their middle, the margin left out on each
+    // side), so the quiet zone is sampled away from the border's blurred edge.
+    let at = |r: usize, c: usize| cells[r * mg + c];
+    let last = mg - 1;
+    // Black along the four sides of the m-grid (grid rows/cols 1 and m in the ring grid),
+    // white along the ring (rows/cols 0 and m + 1), both indexed by ring-grid position.
+    let mut clean = 0f32;
+    // Border test: each border cell darker than the quiet zone next to it.
+    for k in 1..=m {
+        for (black, white) in [
+            (at(1, k), at(0, k)),
+            (at(m, k), at(last, k)),
+            (at(k, 1), at(k, 0)),
+            (at(k, m), at(k, last)),
+        ] {
+            if white - black < p.min_std_dev.max(1.0) || white.is_nan() || black.is_nan() {
+                return None;
+            }
+        }
+    }
+    // Corner cells of the ring carry nothing useful (two sides meet there): the patch's
+    // corners are the m-grid's corner cells (black) and the ring cells diagonal to them,
+    // replaced by the mean of their two side neighbours.
+    let ring = |r: usize, c: usize| -> f32 {
+        match (r, c) {
+            (0, 0) => 0.5 * (at(0, 1) + at(1, 0)),
+            (0, c) if c == last => 0.5 * (at(0, last - 1) + at(1, last)),
+            (r, 0) if r == last => 0.5 * (at(last - 1, 0) + at(last, 1)),
+            (r, c) if r == last && c == last => 0.5 * (at(last - 1, last) + at(last, last - 1)),
+            _ => at(r, c),
+        }
+    };
+    // Coons patch over a square whose sides are given at positions 0..=s.
+    let coons = |side: &dyn Fn(usize, usize) -> f32, s: usize, r: usize, c: usize| -> f32 {
+        let (u, v) = (c as f32 / s as f32, r as f32 / s as f32);
+        (1.0 - v) * side(0, c) + v * side(s, c) + (1.0 - u) * side(r, 0) + u * side(r, s)
+            - ((1.0 - u) * (1.0 - v) * side(0, 0)
+                + u * (1.0 - v) * side(0, s)
+                + (1.0 - u) * v * side(s, 0)
+                + u * v * side(s, s))
+    };
+    // Black sides: the m-grid's border cells, m-grid coordinates 0..m−1.
+    let black_side = |r: usize, c: usize| at(r + 1, c + 1);
+    // White sides: the ring, ring coordinates 0..m+1.
+    let white_side = |r: usize, c: usize| ring(r, c);
+    let mut code = 0u64;
+    // The border cells: clear by construction (each is its own black level, the quiet zone
+    // beside it the white): counted as clean.
+    clean += (m * m - n * n) as f32;
+    for r in 0..n {
+        for c in 0..n {
+            let (gr, gc) = (r + b, c + b);
+            let black = coons(&black_side, m - 1, gr, gc);
+            let white = coons(&white_side, m + 1, gr + 1, gc + 1);
+            let half = 0.5 * (white - black);
+            if !(half >= 0.5 * p.min_std_dev.max(1.0)) {
+                return None;
+            }
+            let v = at(gr + 1, gc + 1);
+            let d = (v - (black + half)) / half;
+            if !(d.abs() >= p.local_levels_min_clearance) {
+                return None;
+            }
+            clean += d.abs().min(1.0);
+            if d > 0.0 {
+                code |= 1 << (r * n + c);
+            }
+        }
+    }
+    Some(Cells {
+        code,
+        inverted: false,
+        clean,
         cells: m * m,
     })
 }

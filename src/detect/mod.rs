@@ -259,12 +259,12 @@ impl Detector {
             }
             // `run` sizes its own buffers (once per frame size: no allocation after that).
             let t0 = Instant::now();
-            let bin = th.run(
-                src,
-                pass.win,
-                p.adaptive_thresh_constant,
-                self.pool.as_ref(),
-            );
+            let c = threshold::Constant {
+                c: p.adaptive_thresh_constant,
+                rate: p.adaptive_thresh_contrast_rate,
+                min: p.adaptive_thresh_constant_min,
+            };
+            let bin = th.run_with(src, pass.win, &c, self.pool.as_ref());
             let t1 = Instant::now();
             if let Some(d) = debug.as_deref_mut() {
                 d.threshold(pass_no, pass.level, pass.win, &bin);
@@ -317,6 +317,7 @@ impl Detector {
             error_correction_rate: p.error_correction_rate,
             detect_inverted: p.detect_inverted_marker,
             min_confidence: p.min_confidence as f32,
+            local_levels_min_clearance: p.local_levels_min_clearance as f32,
         };
         self.decoded.clear();
         self.decoded.resize(self.candidates.len(), None);

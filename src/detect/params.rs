@@ -43,6 +43,13 @@ pub struct DetectorParams {
     pub adaptive_thresh_win_size_step: usize,
     /// A pixel is dark (candidate border) when it is at least this much below its local mean.
     pub adaptive_thresh_constant: f64,
+    /// Lower the constant where the local contrast is low (faint prints, shadowed markers):
+    /// per 32-pixel tile, `clamp(rate · (max − min over the tile and its neighbours),
+    /// adaptive_thresh_constant_min, adaptive_thresh_constant)` (see `threshold::Constant`).
+    /// 0 = the fixed constant everywhere.
+    pub adaptive_thresh_contrast_rate: f64,
+    /// The least constant a low-contrast tile gets (with `adaptive_thresh_contrast_rate`).
+    pub adaptive_thresh_constant_min: f64,
     /// Threshold windows at least this wide (px) search for candidates on the half-resolution
     /// (2×2 mean) frame with a window of half the size, a quarter of the pixels to label; their
     /// corners are mapped back, and bits and refined corners are always read at full
@@ -107,6 +114,12 @@ pub struct DetectorParams {
     /// need 2 corrected bits, which 0.34 misses. 0.5 is the default: it corrects those, and a
     /// wrong id then needs about three quarters of the minimum distance in bit errors.
     pub error_correction_rate: f64,
+    /// When a candidate does not decode against one threshold, read it again against black and
+    /// white levels that vary across it (the border cells and the quiet zone, for a shadow
+    /// edge or glare across the marker; `decode::read_bits_local`), accepting it only if every
+    /// data cell is at least this fraction of the local half-contrast from its threshold.
+    /// 0 = off.
+    pub local_levels_min_clearance: f64,
     /// Candidates whose cells separate less cleanly than this are rejected (the confidence
     /// of `Marker::confidence`, 0..=1; 0 keeps everything that decodes).
     pub min_confidence: f64,
@@ -132,6 +145,8 @@ impl Default for DetectorParams {
             adaptive_thresh_win_size_max: 21,
             adaptive_thresh_win_size_step: 16,
             adaptive_thresh_constant: 7.0,
+            adaptive_thresh_contrast_rate: 0.0,
+            adaptive_thresh_constant_min: 3.0,
             half_resolution_min_window: 15,
             min_marker_perimeter_rate: 0.03,
             min_marker_px: 0.0,
@@ -148,6 +163,7 @@ impl Default for DetectorParams {
             max_erroneous_bits_in_border_rate: 0.04,
             min_otsu_std_dev: 5.0,
             error_correction_rate: 0.5,
+            local_levels_min_clearance: 0.0,
             min_confidence: 0.0,
             corner_refinement: CornerRefinement::Lines,
             edge_gamma: 1.0,
@@ -182,6 +198,24 @@ impl DetectorParams {
             self.adaptive_thresh_constant,
             -255.0,
             255.0,
+        )?;
+        finite(
+            "adaptive_thresh_contrast_rate",
+            self.adaptive_thresh_contrast_rate,
+            0.0,
+            10.0,
+        )?;
+        finite(
+            "adaptive_thresh_constant_min",
+            self.adaptive_thresh_constant_min,
+            -255.0,
+            255.0,
+        )?;
+        finite(
+            "local_levels_min_clearance",
+            self.local_levels_min_clearance,
+            0.0,
+            1.0,
         )?;
         finite(
             "min_marker_perimeter_rate",

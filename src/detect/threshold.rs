@@ -30,14 +30,80 @@ const MAX_R16: usize = 7;
 /// Most row bands run in parallel.
 const MAX_BANDS: usize = 16;
 
+/// The threshold constant of a pass: fixed, or relative to the local contrast.
+///
+/// A fixed constant `C` asks the same grey-level step of a faint print (35 levels between ink
+/// and paper) as of a crisp one (200): at 7 levels the faint marker's border breaks up, while a
+/// lower fixed constant lets noise and clutter into the dark class next to strong edges (cast
+/// shadows' edges, dark clutter), where it merges the marker's contour with its surroundings
+/// (`scripts/hard_light.py`: `--thresh-constant 4` faint print 0.640 → 0.855 but shadows
+/// 0.685 → 0.625). Relative: each pixel's constant is `clamp(⌈rate · (max − min)⌉, ⌈min⌉, ⌈c⌉)`
+/// with the max and min over the pixel's own window, so a window that sees a strong edge keeps
+/// `c` and only one whose whole content is low in contrast gets a lower constant. It has to be
+/// the window itself: tiles of 16–32 px (AprilTag's tile extrema) almost always reach the edge
+/// of the sheet a marker is printed on (one cell of quiet zone away) and keep `c`, which was
+/// measured to change nothing on the faint prints.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Constant {
+    /// The constant where the contrast is high (and everywhere when `rate` is 0).
+    pub c: f64,
+    /// Fraction of the window's grey-level range; 0 = the fixed `c`.
+    pub rate: f64,
+    /// The least constant a low-contrast window gets.
+    pub min: f64,
+}
+
+impl Constant {
+    pub fn fixed(c: f64) -> Self {
+        Self {
+            c,
+            rate: 0.0,
+            min: c,
+        }
+    }
+
+    /// The integer form, or `None` for a fixed constant (also when `c` is not in 0..=255,
+    /// where a relative constant has no meaning).
+    fn relative(&self) -> Option<Relative> {
+        if !(self.rate > 0.0 && self.c >= 0.0 && self.c <= 255.0 && self.min.is_finite()) {
+            return None;
+        }
+        let hi = self.c.ceil() as u32;
+        Some(Relative {
+            rate_q: (self.rate * 256.0).round().min(65535.0) as u32,
+            lo: (self.min.ceil().max(0.0) as u32).min(hi),
+            hi,
+        })
+    }
+}
+
+/// A relative constant in integers: `C(range) = clamp((range · rate_q + 255) >> 8, lo, hi)`
+/// (the ceiling of `rate · range` with `rate` in 1/256 steps).
+#[derive(Clone, Copy, Debug)]
+struct Relative {
+    rate_q: u32,
+    lo: u32,
+    hi: u32,
+}
+
+impl Relative {
+    #[inline(always)]
+    fn at(&self, range: u8) -> u32 {
+        ((range as u32 * self.rate_q + 255) >> 8).clamp(self.lo, self.hi)
+    }
+}
+
 /// Reusable buffers of the threshold stage (no allocation per call once they have grown to a
 /// frame size, window and thread count).
 #[derive(Default)]
 pub struct Threshold {
     /// Per band: the column sums, padded by `r` replicated entries on each side.
     cols: Vec<u16>,
-    /// Per band, wide windows only: the box sums of one row.
+    /// Per band, wide windows and relative constants only: the box sums of one row.
     sums: Vec<u32>,
+    /// Per band, relative constants only: the window extrema of one row (column extrema
+    /// padded by `r` on each side, then row extrema), see [`contrast_row`].
+    ext: Vec<u8>,
     bin: Vec<u8>,
     width: usize,
     height: usize,
@@ -48,10 +114,10 @@ impl Threshold {
     /// grows them as needed; calling this once per frame just moves the one-time allocation out
     /// of the first window).
     pub fn prepare(&mut self, img: ImageView<'_>, max_win: usize) {
-        self.reserve(img.width(), img.height(), radius(max_win), MAX_BANDS);
+        self.reserve(img.width(), img.height(), radius(max_win), MAX_BANDS, false);
     }
 
-    fn reserve(&mut self, w: usize, h: usize, r: usize, bands: usize) {
+    fn reserve(&mut self, w: usize, h: usize, r: usize, bands: usize, relative: bool) {
         let stride = w + 2;
         if self.width != w || self.height != h || self.bin.len() != stride * (h + 2) {
             self.bin.clear();
@@ -63,9 +129,17 @@ impl Threshold {
         if self.cols.len() < cols {
             self.cols.resize(cols, 0);
         }
-        let sums = if r > MAX_R16 { bands * w } else { 0 };
+        let sums = if r > MAX_R16 || relative {
+            bands * w
+        } else {
+            0
+        };
         if self.sums.len() < sums {
             self.sums.resize(sums, 0);
+        }
+        let ext = if relative { bands * ext_len(w, r) } else { 0 };
+        if self.ext.len() < ext {
+            self.ext.resize(ext, 0);
         }
     }
 
@@ -78,7 +152,20 @@ impl Threshold {
         c: f64,
         pool: Option<&rayon::ThreadPool>,
     ) -> BinaryImage<'_> {
+        self.run_with(img, win, &Constant::fixed(c), pool)
+    }
+
+    /// [`Threshold::run`] with a constant that may follow the local contrast ([`Constant`]).
+    pub fn run_with(
+        &mut self,
+        img: ImageView<'_>,
+        win: usize,
+        c: &Constant,
+        pool: Option<&rayon::ThreadPool>,
+    ) -> BinaryImage<'_> {
         let (w, h) = (img.width(), img.height());
+        let rel = c.relative();
+        let c = c.c;
         let r = radius(win);
         let nbands = pool
             .map_or(1, |p| p.current_num_threads().clamp(1, MAX_BANDS))
@@ -88,12 +175,13 @@ impl Threshold {
         } else {
             1
         };
-        self.reserve(w, h, r, nbands);
+        self.reserve(w, h, r, nbands, rel.is_some());
         let stride = w + 2;
         let cmp = Compare::new(r, c);
         let rows_per = h.div_ceil(nbands);
         let pw = w + 2 * r;
         let interior = &mut self.bin[stride..stride * (h + 1)];
+        let el = ext_len(w, r);
         let bands = interior
             .chunks_mut(rows_per * stride)
             .zip(self.cols.chunks_mut(pw))
@@ -102,21 +190,27 @@ impl Threshold {
                     .chunks_mut(w)
                     .chain(std::iter::repeat_with(|| -> &mut [u32] { &mut [] })),
             )
+            .zip(
+                self.ext
+                    .chunks_mut(el)
+                    .chain(std::iter::repeat_with(|| -> &mut [u8] { &mut [] })),
+            )
             .enumerate();
-        let job = move |band: usize, out: &mut [u8], cols: &mut [u16], sums: &mut [u32]| {
+        let job = move |band: usize, out: &mut [u8], cols: &mut [u16], sums: &mut [u32], ext: &mut [u8]| {
             let y0 = band * rows_per;
             let n = out.len() / stride;
-            rows(img, y0, n, r, cmp, &mut cols[..pw], sums, out, stride);
+            let rel = rel.map(|q| (q, ext));
+            rows(img, y0, n, r, cmp, rel, &mut cols[..pw], sums, out, stride);
         };
         match pool {
             Some(pool) if nbands > 1 => pool.scope(|s| {
-                for (band, ((out, cols), sums)) in bands {
-                    s.spawn(move |_| job(band, out, cols, sums));
+                for (band, (((out, cols), sums), ext)) in bands {
+                    s.spawn(move |_| job(band, out, cols, sums, ext));
                 }
             }),
             _ => {
-                for (band, ((out, cols), sums)) in bands {
-                    job(band, out, cols, sums);
+                for (band, (((out, cols), sums), ext)) in bands {
+                    job(band, out, cols, sums, ext);
                 }
             }
         }
@@ -127,6 +221,11 @@ impl Threshold {
             stride,
         }
     }
+}
+
+/// Length of one band's window-extrema buffer: two padded rows and two rows.
+fn ext_len(w: usize, r: usize) -> usize {
+    2 * (w + 2 * r) + 2 * w
 }
 
 /// Box radius of a `win`-pixel window (even sizes behave as the next odd one below; ≤ 255).
@@ -187,11 +286,13 @@ fn rows(
     n: usize,
     r: usize,
     cmp: Compare,
+    rel: Option<(Relative, &mut [u8])>,
     cols: &mut [u16],
     sums: &mut [u32],
     out: &mut [u8],
     stride: usize,
 ) {
+    let mut rel = rel;
     let (w, h) = (img.width(), img.height());
     let last = h - 1;
     let mid = &mut cols[r..r + w];
@@ -213,6 +314,10 @@ fn rows(
         cols[..r].fill(first);
         cols[r + w..].fill(end);
         let (row, o) = (img.row(y), &mut o[1..w + 1]);
+        if let Some((q, ext)) = rel.as_mut() {
+            contrast_row(img, y, r, q, cols, sums, ext, o);
+            continue;
+        }
         match r {
             0 => narrow::<0>(cols, row, cmp, o),
             1 => narrow::<1>(cols, row, cmp, o),
@@ -226,6 +331,71 @@ fn rows(
         }
     }
 }
+}
+
+/// One output row with a relative constant ([`Constant`]): the extrema of every pixel's
+/// window (column extrema over the window's rows, then row extrema over its columns, both
+/// element-wise over whole rows so they vectorise), the box sums from the column sums, then
+/// `dark ⇔ (p + C(range))·area ≤ sum + (area − 1)/2` (`p ≤ round(mean) − C`, as the fixed
+/// constant's compare) in `u32`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn contrast_row(
+    img: ImageView<'_>,
+    y: usize,
+    r: usize,
+    q: &Relative,
+    cols: &[u16],
+    sums: &mut [u32],
+    ext: &mut [u8],
+    out: &mut [u8],
+) {
+    let (w, h) = (img.width(), img.height());
+    let pw = w + 2 * r;
+    let (vmin, rest) = ext[..ext_len(w, r)].split_at_mut(pw);
+    let (vmax, rest) = rest.split_at_mut(pw);
+    let (hmin, hmax) = rest.split_at_mut(w);
+    // Rows outside the image repeat the edge row: they change no extremum.
+    let (top, bot) = (y.saturating_sub(r), (y + r).min(h - 1));
+    vmin[r..r + w].copy_from_slice(img.row(top));
+    vmax[r..r + w].copy_from_slice(img.row(top));
+    for yy in top + 1..=bot {
+        let src = img.row(yy);
+        for ((lo, hi), &p) in vmin[r..r + w].iter_mut().zip(&mut vmax[r..r + w]).zip(src) {
+            *lo = (*lo).min(p);
+            *hi = (*hi).max(p);
+        }
+    }
+    let (a, b) = (vmin[r], vmin[r + w - 1]);
+    vmin[..r].fill(a);
+    vmin[r + w..].fill(b);
+    let (a, b) = (vmax[r], vmax[r + w - 1]);
+    vmax[..r].fill(a);
+    vmax[r + w..].fill(b);
+    hmin.copy_from_slice(&vmin[..w]);
+    hmax.copy_from_slice(&vmax[..w]);
+    let sums = &mut sums[..w];
+    for (s, &c) in sums.iter_mut().zip(&cols[..w]) {
+        *s = c as u32;
+    }
+    for j in 1..2 * r + 1 {
+        for (lo, &v) in hmin.iter_mut().zip(&vmin[j..j + w]) {
+            *lo = (*lo).min(v);
+        }
+        for (hi, &v) in hmax.iter_mut().zip(&vmax[j..j + w]) {
+            *hi = (*hi).max(v);
+        }
+        for (s, &c) in sums.iter_mut().zip(&cols[j..j + w]) {
+            *s += c as u32;
+        }
+    }
+    let area = ((2 * r + 1) * (2 * r + 1)) as u32;
+    let half = (area - 1) / 2;
+    let row = img.row(y);
+    for ((((o, &p), &lo), &hi), &s) in out.iter_mut().zip(row).zip(&*hmin).zip(&*hmax).zip(&*sums) {
+        let c = q.at(hi - lo);
+        *o = ((p as u32 + c) * area <= s + half) as u8;
+    }
 }
 
 /// Move the column sums down one row: `cols[x] += enter[x] − leave[x]` (exact: every
@@ -545,6 +715,75 @@ mod tests {
                     let got2 = interior(&t2.run(v, win, c, Some(&pool)));
                     assert_eq!(got2, want, "threads, {w}x{h} win {win} c {c}");
                 }
+            }
+        }
+    }
+
+    /// Direct definition of the relative constant: each pixel's window range, its constant,
+    /// dark when `p <= round(mean) - C`.
+    fn naive_relative(img: &GrayImage, win: usize, c: &Constant) -> Vec<u8> {
+        let q = c.relative().unwrap();
+        let (w, h) = (img.width() as isize, img.height() as isize);
+        let r = (win / 2) as isize;
+        let mut out = vec![];
+        for y in 0..h {
+            for x in 0..w {
+                let (mut s, mut lo, mut hi) = (0i64, 255u8, 0u8);
+                for dy in -r..=r {
+                    for dx in -r..=r {
+                        let v = img.at(
+                            (x + dx).clamp(0, w - 1) as usize,
+                            (y + dy).clamp(0, h - 1) as usize,
+                        );
+                        s += v as i64;
+                        lo = lo.min(v);
+                        hi = hi.max(v);
+                    }
+                }
+                let area = (win * win) as i64;
+                let mean = (s + (area - 1) / 2) / area;
+                let cc = q.at(hi - lo) as i64;
+                let p = img.at(x as usize, y as usize) as i64;
+                out.push((p <= mean - cc) as u8);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn relative_constant_matches_direct_definition() {
+        let mut seed = 17;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        let mut t = Threshold::default();
+        for (w, h) in [(37, 23), (1, 1), (9, 1), (1, 9), (40, 17)] {
+            // Low-contrast noise around 100 with a few strong steps.
+            let data: Vec<u8> = (0..w * h)
+                .map(|i| {
+                    let n = lcg(&mut seed) % 24;
+                    if (i % w) * 3 < w {
+                        60 + n
+                    } else {
+                        100 + n
+                    }
+                })
+                .collect();
+            let img = GrayImage::from_vec(w, h, data).unwrap();
+            let v = img.view().unwrap();
+            for win in [3, 5, 11, 17, 31] {
+                for (rate, min) in [(0.1, 3.0), (0.25, 0.0), (1.0, 2.5), (0.05, 9.0), (0.5, 7.0)] {
+                    let c = Constant { c: 7.0, rate, min };
+                    let want = naive_relative(&img, win, &c);
+                    let got = interior(&t.run_with(v, win, &c, None));
+                    assert_eq!(got, want, "{w}x{h} win {win} rate {rate} min {min}");
+                    let got = interior(&t.run_with(v, win, &c, Some(&pool)));
+                    assert_eq!(got, want, "threads {w}x{h} win {win} rate {rate}");
+                }
+                // A zero rate is the fixed constant.
+                let c = Constant { c: 7.0, rate: 0.0, min: 3.0 };
+                assert_eq!(interior(&t.run_with(v, win, &c, None)), naive(&img, win, 7.0));
             }
         }
     }
