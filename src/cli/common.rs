@@ -35,9 +35,10 @@ pub struct DetectorArgs {
     #[arg(long, value_name = "GREY")]
     pub thresh_constant: Option<f64>,
     /// Lower the threshold constant where the local contrast is low: RATE × the grey-level range
-    /// of each 32-px tile and its neighbours, clamped to MIN..--thresh-constant (0 = off).
-    #[arg(long, value_name = "RATE,MIN", value_parser = parse_pair)]
-    pub thresh_contrast: Option<(f64, f64)>,
+    /// of each pixel's window, clamped to MIN..--thresh-constant, except in windows flatter
+    /// than FLAT levels (noise), which keep --thresh-constant (RATE 0 = off).
+    #[arg(long, value_name = "RATE,MIN,FLAT", value_parser = parse_triple)]
+    pub thresh_contrast: Option<(f64, f64, f64)>,
     /// Read candidates that fail against one threshold again against local black/white
     /// levels (border and quiet zone), for shadow edges and glare across a marker; each data
     /// cell must clear its local threshold by this fraction of the half-contrast (0 = off).
@@ -88,9 +89,10 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
     if let Some(c) = a.thresh_constant {
         p.adaptive_thresh_constant = c;
     }
-    if let Some((rate, min)) = a.thresh_contrast {
+    if let Some((rate, min, flat)) = a.thresh_contrast {
         p.adaptive_thresh_contrast_rate = rate;
         p.adaptive_thresh_constant_min = min;
+        p.adaptive_thresh_flat_range = flat;
     }
     if let Some(v) = a.local_levels {
         p.local_levels_min_clearance = v;
@@ -251,10 +253,13 @@ pub fn camera_or_report(
     }
 }
 
-fn parse_pair(s: &str) -> Result<(f64, f64), String> {
-    let (a, b) = s
-        .split_once(',')
-        .ok_or_else(|| format!("expected RATE,MIN, got '{s}'"))?;
-    let f = |v: &str| v.trim().parse::<f64>().map_err(|e| format!("'{v}': {e}"));
-    Ok((f(a)?, f(b)?))
+fn parse_triple(s: &str) -> Result<(f64, f64, f64), String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|v| v.trim().parse::<f64>().map_err(|e| format!("'{v}': {e}")))
+        .collect::<Result<_, _>>()?;
+    match v[..] {
+        [a, b, c] => Ok((a, b, c)),
+        _ => Err(format!("expected RATE,MIN,FLAT, got '{s}'")),
+    }
 }

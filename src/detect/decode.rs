@@ -317,6 +317,13 @@ fn read_bits(img: ImageView<'_>, h: &SquareToQuad, n: usize, p: &DecodeParams) -
     })
 }
 
+/// Smallest cell (px) read against local levels ([`read_bits_local`]).
+const LOCAL_MIN_CELL_PX: f32 = 3.0;
+/// Least step from border to quiet zone, as a fraction of the largest step round the marker.
+const LOCAL_MIN_CONTRAST_RATIO: f32 = 0.12;
+/// How far beyond its level a cell may read against local levels, in half-contrasts.
+const LOCAL_MAX_EXCESS: f32 = 2.0;
+
 /// Read the grid against levels that vary across the marker, for light that changes within
 /// it: a cast shadow's edge across the marker, or a glare spot whose side is clipped white.
 /// One threshold for all cells (Otsu in [`read_bits`]) then splits the border itself (the lit
@@ -341,6 +348,24 @@ fn read_bits_local(
     let b = p.border_bits;
     let m = n + 2 * b;
     if m + 2 > MAX_GRID || n == 0 || n > 8 {
+        return None;
+    }
+    // Cells of at least LOCAL_MIN_CELL_PX: smaller ones blur into the quiet zone, and the
+    // levels read there are the neighbours' (measured: a 13 px clutter blob under glare
+    // passed as a 4x4 marker).
+    let q = [
+        h.map(0.0, 0.0),
+        h.map(1.0, 0.0),
+        h.map(1.0, 1.0),
+        h.map(0.0, 1.0),
+    ];
+    let side = (0..4)
+        .map(|i| {
+            let (a, c) = (q[i], q[(i + 1) % 4]);
+            (a[0] - c[0]).hypot(a[1] - c[1])
+        })
+        .fold(f32::INFINITY, f32::min);
+    if !(side >= LOCAL_MIN_CELL_PX * m as f32) {
         return None;
     }
     // The grid with its ring: cells of the (m + 2)-grid on the quad grown by one cell each way.
@@ -369,7 +394,25 @@ fn read_bits_local(
     // Black along the four sides of the m-grid (grid rows/cols 1 and m in the ring grid),
     // white along the ring (rows/cols 0 and m + 1), both indexed by ring-grid position.
     let mut clean = 0f32;
-    // Border test: each border cell darker than the quiet zone next to it.
+    // Border test: each border cell darker than the quiet zone next to it, by at least
+    // `LOCAL_MIN_CONTRAST_RATIO` of the largest such step (light is multiplicative: a shadow
+    // scales both levels, so the step stays a fair part of the lit one; dark clutter next to
+    // a lit patch has a step of a few levels on one side, measured on the faint-print set).
+    let (mut lo_step, mut hi_step) = (f32::INFINITY, 0f32);
+    for k in 1..=m {
+        for (black, white) in [
+            (at(1, k), at(0, k)),
+            (at(m, k), at(last, k)),
+            (at(k, 1), at(k, 0)),
+            (at(k, m), at(k, last)),
+        ] {
+            lo_step = lo_step.min(white - black);
+            hi_step = hi_step.max(white - black);
+        }
+    }
+    if !(lo_step >= LOCAL_MIN_CONTRAST_RATIO * hi_step) {
+        return None;
+    }
     for k in 1..=m {
         for (black, white) in [
             (at(1, k), at(0, k)),
@@ -422,7 +465,9 @@ fn read_bits_local(
             }
             let v = at(gr + 1, gc + 1);
             let d = (v - (black + half)) / half;
-            if !(d.abs() >= p.local_levels_min_clearance) {
+            // Clear of the threshold, and not far beyond either level (a cell much darker
+            // than the border or much lighter than the quiet zone is not the print's).
+            if !(d.abs() >= p.local_levels_min_clearance && d.abs() <= LOCAL_MAX_EXCESS) {
                 return None;
             }
             clean += d.abs().min(1.0);

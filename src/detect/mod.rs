@@ -263,6 +263,7 @@ impl Detector {
                 c: p.adaptive_thresh_constant,
                 rate: p.adaptive_thresh_contrast_rate,
                 min: p.adaptive_thresh_constant_min,
+                flat: p.adaptive_thresh_flat_range,
             };
             let bin = th.run_with(src, pass.win, &c, self.pool.as_ref());
             let t1 = Instant::now();

@@ -44,12 +44,17 @@ pub struct DetectorParams {
     /// A pixel is dark (candidate border) when it is at least this much below its local mean.
     pub adaptive_thresh_constant: f64,
     /// Lower the constant where the local contrast is low (faint prints, shadowed markers):
-    /// per 32-pixel tile, `clamp(rate · (max − min over the tile and its neighbours),
+    /// per pixel, `clamp(rate · (max − min over its window),
     /// adaptive_thresh_constant_min, adaptive_thresh_constant)` (see `threshold::Constant`).
-    /// 0 = the fixed constant everywhere.
+    /// 0 = the fixed constant everywhere (the default: measured on the 640x480 set, 0.05 with
+    /// min 2 and flat 15 costs about half the detection time again, the threshold stage
+    /// 0.14 → 0.61 ms; on `scripts/hard_light.py` it takes faint prints 0.640 → 0.950).
     pub adaptive_thresh_contrast_rate: f64,
-    /// The least constant a low-contrast tile gets (with `adaptive_thresh_contrast_rate`).
+    /// The least constant a low-contrast window gets (with `adaptive_thresh_contrast_rate`).
     pub adaptive_thresh_constant_min: f64,
+    /// Windows whose grey-level range is below this are flat (noise) and keep the full
+    /// constant (with `adaptive_thresh_contrast_rate`).
+    pub adaptive_thresh_flat_range: f64,
     /// Threshold windows at least this wide (px) search for candidates on the half-resolution
     /// (2×2 mean) frame with a window of half the size, a quarter of the pixels to label; their
     /// corners are mapped back, and bits and refined corners are always read at full
@@ -118,7 +123,9 @@ pub struct DetectorParams {
     /// white levels that vary across it (the border cells and the quiet zone, for a shadow
     /// edge or glare across the marker; `decode::read_bits_local`), accepting it only if every
     /// data cell is at least this fraction of the local half-contrast from its threshold.
-    /// 0 = off.
+    /// 0 = off. Default 0.15 (`scripts/hard_light.py --count 40`: shadows 0.685 → 0.710,
+    /// glare 0.855 → 0.880, no false detection; the standard sets 0.972 → 0.974 and 0.940,
+    /// for under 1 % of the detection time).
     pub local_levels_min_clearance: f64,
     /// Candidates whose cells separate less cleanly than this are rejected (the confidence
     /// of `Marker::confidence`, 0..=1; 0 keeps everything that decodes).
@@ -146,7 +153,8 @@ impl Default for DetectorParams {
             adaptive_thresh_win_size_step: 16,
             adaptive_thresh_constant: 7.0,
             adaptive_thresh_contrast_rate: 0.0,
-            adaptive_thresh_constant_min: 3.0,
+            adaptive_thresh_constant_min: 2.0,
+            adaptive_thresh_flat_range: 15.0,
             half_resolution_min_window: 15,
             min_marker_perimeter_rate: 0.03,
             min_marker_px: 0.0,
@@ -163,7 +171,7 @@ impl Default for DetectorParams {
             max_erroneous_bits_in_border_rate: 0.04,
             min_otsu_std_dev: 5.0,
             error_correction_rate: 0.5,
-            local_levels_min_clearance: 0.0,
+            local_levels_min_clearance: 0.15,
             min_confidence: 0.0,
             corner_refinement: CornerRefinement::Lines,
             edge_gamma: 1.0,
@@ -210,6 +218,12 @@ impl DetectorParams {
             self.adaptive_thresh_constant_min,
             -255.0,
             255.0,
+        )?;
+        finite(
+            "adaptive_thresh_flat_range",
+            self.adaptive_thresh_flat_range,
+            0.0,
+            256.0,
         )?;
         finite(
             "local_levels_min_clearance",

@@ -39,7 +39,8 @@ const MAX_BANDS: usize = 16;
 /// (`scripts/hard_light.py`: `--thresh-constant 4` faint print 0.640 → 0.855 but shadows
 /// 0.685 → 0.625). Relative: each pixel's constant is `clamp(⌈rate · (max − min)⌉, ⌈min⌉, ⌈c⌉)`
 /// with the max and min over the pixel's own window, so a window that sees a strong edge keeps
-/// `c` and only one whose whole content is low in contrast gets a lower constant. It has to be
+/// `c` and only one whose whole content is low in contrast gets a lower constant; a window
+/// below `flat` (noise) keeps `c` too. It has to be
 /// the window itself: tiles of 16–32 px (AprilTag's tile extrema) almost always reach the edge
 /// of the sheet a marker is printed on (one cell of quiet zone away) and keep `c`, which was
 /// measured to change nothing on the faint prints.
@@ -51,6 +52,10 @@ pub struct Constant {
     pub rate: f64,
     /// The least constant a low-contrast window gets.
     pub min: f64,
+    /// Windows whose range is below this are flat, sensor noise only, and keep `c`: a low
+    /// constant there only turns noise into dark specks (at `min` 2 the border following
+    /// took twice as long on the 640x480 set) and no marker edge is that weak.
+    pub flat: f64,
 }
 
 impl Constant {
@@ -59,6 +64,7 @@ impl Constant {
             c,
             rate: 0.0,
             min: c,
+            flat: 0.0,
         }
     }
 
@@ -73,23 +79,31 @@ impl Constant {
             rate_q: (self.rate * 256.0).round().min(65535.0) as u32,
             lo: (self.min.ceil().max(0.0) as u32).min(hi),
             hi,
+            flat: self.flat.clamp(0.0, 256.0).ceil() as u32,
         })
     }
 }
 
 /// A relative constant in integers: `C(range) = clamp((range · rate_q + 255) >> 8, lo, hi)`
-/// (the ceiling of `rate · range` with `rate` in 1/256 steps).
+/// (the ceiling of `rate · range` with `rate` in 1/256 steps), `hi` below `flat`.
 #[derive(Clone, Copy, Debug)]
 struct Relative {
     rate_q: u32,
     lo: u32,
     hi: u32,
+    /// Windows of a smaller range are flat (sensor noise only) and keep `hi`.
+    flat: u32,
 }
 
 impl Relative {
     #[inline(always)]
     fn at(&self, range: u8) -> u32 {
-        ((range as u32 * self.rate_q + 255) >> 8).clamp(self.lo, self.hi)
+        let rel = ((range as u32 * self.rate_q + 255) >> 8).clamp(self.lo, self.hi);
+        if (range as u32) < self.flat {
+            self.hi
+        } else {
+            rel
+        }
     }
 }
 
@@ -196,7 +210,11 @@ impl Threshold {
                     .chain(std::iter::repeat_with(|| -> &mut [u8] { &mut [] })),
             )
             .enumerate();
-        let job = move |band: usize, out: &mut [u8], cols: &mut [u16], sums: &mut [u32], ext: &mut [u8]| {
+        let job = move |band: usize,
+                        out: &mut [u8],
+                        cols: &mut [u16],
+                        sums: &mut [u32],
+                        ext: &mut [u8]| {
             let y0 = band * rows_per;
             let n = out.len() / stride;
             let rel = rel.map(|q| (q, ext));
@@ -392,9 +410,11 @@ fn contrast_row(
     let area = ((2 * r + 1) * (2 * r + 1)) as u32;
     let half = (area - 1) / 2;
     let row = img.row(y);
-    for ((((o, &p), &lo), &hi), &s) in out.iter_mut().zip(row).zip(&*hmin).zip(&*hmax).zip(&*sums) {
-        let c = q.at(hi - lo);
-        *o = ((p as u32 + c) * area <= s + half) as u8;
+    // Indexed over equal-length slices so that LLVM vectorises it.
+    let (out, row, hmin, hmax) = (&mut out[..w], &row[..w], &hmin[..w], &hmax[..w]);
+    for x in 0..w {
+        let c = q.at(hmax[x] - hmin[x]);
+        out[x] = ((row[x] as u32 + c) * area <= sums[x] + half) as u8;
     }
 }
 
@@ -774,7 +794,12 @@ mod tests {
             let v = img.view().unwrap();
             for win in [3, 5, 11, 17, 31] {
                 for (rate, min) in [(0.1, 3.0), (0.25, 0.0), (1.0, 2.5), (0.05, 9.0), (0.5, 7.0)] {
-                    let c = Constant { c: 7.0, rate, min };
+                    let c = Constant {
+                        c: 7.0,
+                        rate,
+                        min,
+                        flat: 12.0 * rate,
+                    };
                     let want = naive_relative(&img, win, &c);
                     let got = interior(&t.run_with(v, win, &c, None));
                     assert_eq!(got, want, "{w}x{h} win {win} rate {rate} min {min}");
@@ -782,8 +807,16 @@ mod tests {
                     assert_eq!(got, want, "threads {w}x{h} win {win} rate {rate}");
                 }
                 // A zero rate is the fixed constant.
-                let c = Constant { c: 7.0, rate: 0.0, min: 3.0 };
-                assert_eq!(interior(&t.run_with(v, win, &c, None)), naive(&img, win, 7.0));
+                let c = Constant {
+                    c: 7.0,
+                    rate: 0.0,
+                    min: 3.0,
+                    flat: 0.0,
+                };
+                assert_eq!(
+                    interior(&t.run_with(v, win, &c, None)),
+                    naive(&img, win, 7.0)
+                );
             }
         }
     }
