@@ -365,7 +365,7 @@ fn read_bits_local(
             (a[0] - c[0]).hypot(a[1] - c[1])
         })
         .fold(f32::INFINITY, f32::min);
-    if !(side >= LOCAL_MIN_CELL_PX * m as f32) {
+    if side.is_nan() || side < LOCAL_MIN_CELL_PX * m as f32 {
         return None;
     }
     // The grid with its ring: cells of the (m + 2)-grid on the quad grown by one cell each way.
@@ -410,7 +410,7 @@ fn read_bits_local(
             hi_step = hi_step.max(white - black);
         }
     }
-    if !(lo_step >= LOCAL_MIN_CONTRAST_RATIO * hi_step) {
+    if lo_step.is_nan() || lo_step < LOCAL_MIN_CONTRAST_RATIO * hi_step {
         return None;
     }
     for k in 1..=m {
@@ -460,7 +460,7 @@ fn read_bits_local(
             let black = coons(&black_side, m - 1, gr, gc);
             let white = coons(&white_side, m + 1, gr + 1, gc + 1);
             let half = 0.5 * (white - black);
-            if !(half >= 0.5 * p.min_std_dev.max(1.0)) {
+            if half.is_nan() || half < 0.5 * p.min_std_dev.max(1.0) {
                 return None;
             }
             let v = at(gr + 1, gc + 1);
