@@ -34,6 +34,16 @@ pub struct DetectorArgs {
     /// its window (OpenCV's adaptiveThreshConstant, default 7); higher ignores faint texture.
     #[arg(long, value_name = "GREY")]
     pub thresh_constant: Option<f64>,
+    /// Lower the threshold constant where the local contrast is low: RATE × the grey-level range
+    /// of each pixel's window, clamped to MIN..--thresh-constant, except in windows flatter
+    /// than FLAT levels (noise), which keep --thresh-constant (RATE 0 = off).
+    #[arg(long, value_name = "RATE,MIN,FLAT", value_parser = parse_triple)]
+    pub thresh_contrast: Option<(f64, f64, f64)>,
+    /// Read candidates that fail against one threshold again against local black/white
+    /// levels (border and quiet zone), for shadow edges and glare across a marker; each data
+    /// cell must clear its local threshold by this fraction of the half-contrast (0 = off).
+    #[arg(long, value_name = "CLEARANCE")]
+    pub local_levels: Option<f64>,
     /// Threshold windows at least this wide (px) search on the half-resolution frame (default
     /// 15; faster, but too small a value loses small markers).
     #[arg(long, value_name = "PX")]
@@ -78,6 +88,14 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
     }
     if let Some(c) = a.thresh_constant {
         p.adaptive_thresh_constant = c;
+    }
+    if let Some((rate, min, flat)) = a.thresh_contrast {
+        p.adaptive_thresh_contrast_rate = rate;
+        p.adaptive_thresh_constant_min = min;
+        p.adaptive_thresh_flat_range = flat;
+    }
+    if let Some(v) = a.local_levels {
+        p.local_levels_min_clearance = v;
     }
     if let Some(v) = a.half_resolution_min_window {
         p.half_resolution_min_window = v;
@@ -232,5 +250,16 @@ pub fn camera_or_report(
             report_image_error(path, format!("{}: {e}", calib_path.display()));
             None
         }
+    }
+}
+
+fn parse_triple(s: &str) -> Result<(f64, f64, f64), String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|v| v.trim().parse::<f64>().map_err(|e| format!("'{v}': {e}")))
+        .collect::<Result<_, _>>()?;
+    match v[..] {
+        [a, b, c] => Ok((a, b, c)),
+        _ => Err(format!("expected RATE,MIN,FLAT, got '{s}'")),
     }
 }

@@ -324,12 +324,13 @@ impl Detector {
             }
             // `run` sizes its own buffers (once per frame size: no allocation after that).
             let t0 = Instant::now();
-            let bin = th.run(
-                src,
-                pass.win,
-                p.adaptive_thresh_constant,
-                self.pool.as_ref(),
-            );
+            let c = threshold::Constant {
+                c: p.adaptive_thresh_constant,
+                rate: p.adaptive_thresh_contrast_rate,
+                min: p.adaptive_thresh_constant_min,
+                flat: p.adaptive_thresh_flat_range,
+            };
+            let bin = th.run_with(src, pass.win, &c, self.pool.as_ref());
             let t1 = Instant::now();
             if let Some(d) = debug.as_deref_mut() {
                 d.threshold(pass_no, pass.level, pass.win, &bin);
@@ -489,6 +490,7 @@ fn decode_params(p: &DetectorParams) -> DecodeParams {
         error_correction_rate: p.error_correction_rate,
         detect_inverted: p.detect_inverted_marker,
         min_confidence: p.min_confidence as f32,
+        local_levels_min_clearance: p.local_levels_min_clearance as f32,
     }
 }
 
