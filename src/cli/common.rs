@@ -42,6 +42,10 @@ pub struct DetectorArgs {
     /// "confidence" of each marker in the output).
     #[arg(long, value_name = "C")]
     pub min_confidence: Option<f64>,
+    /// Weight of the sharpened second reading of small candidates whose cells decoded to
+    /// nothing (AprilTag 3's decode_sharpening; default 0.25, 0 = off: one plain reading).
+    #[arg(long, value_name = "K")]
+    pub decode_sharpening: Option<f64>,
     /// Smallest marker side to find in pixels (default: OpenCV's limit, 0.03/4 of the larger
     /// image side); a smaller value keeps the search of large images at finer levels (slower).
     #[arg(long, value_name = "PX")]
@@ -87,6 +91,9 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
     }
     if let Some(v) = a.min_marker_px {
         p.min_marker_px = v;
+    }
+    if let Some(k) = a.decode_sharpening {
+        p.decode_sharpening = k;
     }
     if let Some(g) = a.edge_gamma {
         p.edge_gamma = g;

@@ -274,6 +274,7 @@ fn marker_pose(args: &Args) -> anyhow::Result<MarkerView> {
         half_resolution_min_window: None,
         min_confidence: None,
         min_marker_px: None,
+        decode_sharpening: None,
         thresh_constant: None,
         no_refine: false,
         edge_gamma: None,

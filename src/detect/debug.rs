@@ -54,6 +54,8 @@ pub struct StageImages {
     pub images: Vec<StageImage>,
     /// Per candidate of `3-candidates`, what became of it.
     pub fates: Vec<CandidateFate>,
+    /// The corners of every candidate of `3-candidates`, in the same order.
+    pub quads: Vec<[[f32; 2]; 4]>,
 }
 
 /// Most candidates drawn in the cell mosaic (a cluttered 12 MP frame has thousands).
@@ -127,6 +129,7 @@ impl StageImages {
         self.push("3-candidates".into(), c);
         self.push("4-cells".into(), cell_mosaic(img, candidates, &fates, m, p));
         self.fates = fates;
+        self.quads = candidates.iter().map(|c| c.corners).collect();
     }
 
     fn push(&mut self, name: String, canvas: Canvas) {

@@ -37,6 +37,13 @@ pub struct DecodeParams {
     pub detect_inverted: bool,
     /// Candidates whose confidence is below this are rejected.
     pub min_confidence: f32,
+    /// Weight of the Laplacian sharpening of the cell means (AprilTag 3's `decode_sharpening`)
+    /// in the second reading of a small candidate whose plain reading decoded nothing; 0 = no
+    /// second reading.
+    pub sharpening: f32,
+    /// Cells at most this wide (full-resolution px, the quad's mean side over the grid side)
+    /// get the sharpened second reading.
+    pub sharpen_max_cell_px: f32,
 }
 
 /// A projective map from the marker grid square `[0,1]²` to the image (Heckbert's closed form of
@@ -159,37 +166,92 @@ pub fn decode(
     p: &DecodeParams,
 ) -> Option<Decoded> {
     let h = SquareToQuad::new(corners)?;
+    // A small marker's cells are blurred into their neighbours (a white cell between black
+    // ones reads grey): when its plain reading decodes nothing, the cells are read again
+    // sharpened, as AprilTag 3 does. Only small quads: large cells are not blurred across.
+    let per = (0..4)
+        .map(|k| {
+            let (a, b) = (corners[k], corners[(k + 1) % 4]);
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+        })
+        .sum::<f32>();
+    let widest = dicts.iter().map(|d| d.marker_size).max().unwrap_or(0) + 2 * p.border_bits;
+    let small = p.sharpening > 0.0 && per < 4.0 * widest as f32 * p.sharpen_max_cell_px;
+    // Small quads read the grid with the ring of cells around it (the quiet zone) once: the
+    // plain reading is its inside, the sharpened one needs the ring.
+    let mut ext = [0f32; MAX_GRID * MAX_GRID];
+    let mut ext_size = 0usize;
     let mut best: Option<Decoded> = None;
     let mut last_size = 0usize;
     let mut bits: Option<Cells> = None;
     for (di, d) in dicts.iter().enumerate() {
         let n = d.marker_size;
         if n != last_size {
-            bits = read_bits(img, &h, n, p);
             last_size = n;
-        }
-        let Some(cells) = bits else {
-            continue;
-        };
-        let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
-        if let Some(m) = d.identify(cells.code, max_err) {
-            let confidence = cells.confidence(m.hamming);
-            if confidence < p.min_confidence {
-                continue;
+            let m = n + 2 * p.border_bits;
+            let mut cells = [0f32; MAX_GRID * MAX_GRID];
+            if small && read_ring(img, &h, m, p, &mut ext) {
+                ext_size = n;
+                inner_cells(&ext, m, 0.0, &mut cells);
+            } else {
+                ext_size = 0;
+                read_grid(img, &h, m, p, &mut cells);
             }
-            if best.is_none_or(|b| m.hamming < b.hamming) {
-                best = Some(Decoded {
-                    dict: di,
-                    id: m.id,
-                    rotation: m.rotation,
-                    hamming: m.hamming,
-                    inverted: cells.inverted,
-                    confidence,
-                });
+            bits = classify(&cells, n, p);
+        }
+        try_match(d, di, bits, p, &mut best);
+    }
+    if best.is_some() || !small {
+        return best;
+    }
+    last_size = 0;
+    for (di, d) in dicts.iter().enumerate() {
+        let n = d.marker_size;
+        if n != last_size {
+            last_size = n;
+            let m = n + 2 * p.border_bits;
+            bits = None;
+            if n == ext_size || read_ring(img, &h, m, p, &mut ext) {
+                ext_size = n;
+                let mut cells = [0f32; MAX_GRID * MAX_GRID];
+                inner_cells(&ext, m, p.sharpening, &mut cells);
+                bits = classify(&cells, n, p);
             }
         }
+        try_match(d, di, bits, p, &mut best);
     }
     best
+}
+
+/// Look `bits` up in `d` (the `di`-th dictionary); keep the match in `best` when it corrects
+/// fewer bits than the one there.
+fn try_match(
+    d: &Dictionary,
+    di: usize,
+    bits: Option<Cells>,
+    p: &DecodeParams,
+    best: &mut Option<Decoded>,
+) {
+    let Some(cells) = bits else {
+        return;
+    };
+    let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
+    if let Some(m) = d.identify(cells.code, max_err) {
+        let confidence = cells.confidence(m.hamming);
+        if confidence < p.min_confidence {
+            return;
+        }
+        if best.is_none_or(|b| m.hamming < b.hamming) {
+            *best = Some(Decoded {
+                dict: di,
+                id: m.id,
+                rotation: m.rotation,
+                hamming: m.hamming,
+                inverted: cells.inverted,
+                confidence,
+            });
+        }
+    }
 }
 
 /// The means of the `m × m` grid cells of the quad `corners` (expanded to the marker's outer
@@ -210,6 +272,82 @@ pub fn cell_means(
     }
     read_cells(img, &h, m, p.samples_per_cell.max(1), p.margin, out);
     true
+}
+
+/// Why [`decode`] refused (or took) a candidate, for loss accounting (`examples/loss_stages.rs`);
+/// not on the hot path.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    /// The quad has no homography.
+    Degenerate,
+    /// The cell means are too flat (Otsu's standard-deviation test).
+    Flat,
+    /// Too many border cells read white: `white` of them, `allowed` allowed.
+    Border { white: usize, allowed: usize },
+    /// The data bits are `hamming` bits from the nearest code, more than `max_err` corrected.
+    Code { hamming: u32, max_err: u32 },
+    /// Decoded (with this many corrected bits).
+    Decoded { hamming: u32 },
+}
+
+/// [`decode`] against the first dictionary, saying which test decided.
+pub fn diagnose(
+    img: ImageView<'_>,
+    corners: &[[f32; 2]; 4],
+    d: &Dictionary,
+    p: &DecodeParams,
+) -> Verdict {
+    let Some(h) = SquareToQuad::new(corners) else {
+        return Verdict::Degenerate;
+    };
+    let (n, b) = (d.marker_size, p.border_bits);
+    let m = n + 2 * b;
+    if m > MAX_GRID || n == 0 || n > 8 {
+        return Verdict::Degenerate;
+    }
+    let mut cells = [0f32; MAX_GRID * MAX_GRID];
+    read_cells(
+        img,
+        &h,
+        m,
+        p.samples_per_cell.max(1),
+        p.margin,
+        &mut cells[..m * m],
+    );
+    let Some(thr) = otsu(&cells[..m * m], p.min_std_dev) else {
+        return Verdict::Flat;
+    };
+    let mut white = 0;
+    let mut total = 0;
+    for r in 0..m {
+        for c in 0..m {
+            if r < b || c < b || r >= m - b || c >= m - b {
+                total += 1;
+                white += (cells[r * m + c] > thr) as usize;
+            }
+        }
+    }
+    let allowed = (total as f64 * p.max_border_error_rate).floor() as usize;
+    if white > allowed {
+        return Verdict::Border { white, allowed };
+    }
+    let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
+    let Some(cells) = classify(&cells, n, p) else {
+        return Verdict::Flat;
+    };
+    match d.identify(cells.code, u32::MAX) {
+        Some(mm) if mm.hamming <= max_err => Verdict::Decoded {
+            hamming: mm.hamming,
+        },
+        Some(mm) => Verdict::Code {
+            hamming: mm.hamming,
+            max_err,
+        },
+        None => Verdict::Code {
+            hamming: u32::MAX,
+            max_err,
+        },
+    }
 }
 
 /// What the grid of one candidate read.
@@ -239,23 +377,77 @@ impl Cells {
     }
 }
 
-/// Sample the `(n + 2·border)²` grid; return the data bits, polarity and clearance, or `None`
-/// when the border test fails.
-fn read_bits(img: ImageView<'_>, h: &SquareToQuad, n: usize, p: &DecodeParams) -> Option<Cells> {
-    let b = p.border_bits;
-    let m = n + 2 * b;
-    if m > MAX_GRID || n == 0 || n > 8 {
-        return None;
+/// The plain `m × m` cell means into `cells`.
+fn read_grid(img: ImageView<'_>, h: &SquareToQuad, m: usize, p: &DecodeParams, cells: &mut [f32]) {
+    if m <= MAX_GRID {
+        read_cells(
+            img,
+            h,
+            m,
+            p.samples_per_cell.max(1),
+            p.margin,
+            &mut cells[..m * m],
+        );
     }
-    let mut cells = [0f32; MAX_GRID * MAX_GRID];
+}
+
+/// The `(m + 2)²` grid of the marker and the ring of cells around it (its quiet zone) into
+/// `ext`, read as [`read_cells`] reads a marker, through the quad that the same homography
+/// gives the square `[−1/m, 1 + 1/m]²` (exact: four points fix a homography), so its inside
+/// is the plain reading. False (nothing read) when `m + 2` exceeds [`MAX_GRID`].
+fn read_ring(
+    img: ImageView<'_>,
+    h: &SquareToQuad,
+    m: usize,
+    p: &DecodeParams,
+    ext: &mut [f32],
+) -> bool {
+    let g = m + 2;
+    if m == 0 || g > MAX_GRID || ext.len() < g * g {
+        return false;
+    }
+    let (lo, hi) = (-1.0 / m as f32, 1.0 + 1.0 / m as f32);
+    let Some(he) = SquareToQuad::new(&[h.map(lo, lo), h.map(hi, lo), h.map(hi, hi), h.map(lo, hi)])
+    else {
+        return false;
+    };
     read_cells(
         img,
-        h,
-        m,
+        &he,
+        g,
         p.samples_per_cell.max(1),
         p.margin,
-        &mut cells[..m * m],
+        &mut ext[..g * g],
     );
+    true
+}
+
+/// The marker's `m × m` cells from the ring grid `ext` of [`read_ring`], sharpened with the
+/// Laplacian by `k`: `v + k·(4v − Σ 4-neighbours)` (k = 0: as read). The outer border cells'
+/// neighbours are the ring's cells, so the border is sharpened against what really surrounds it.
+fn inner_cells(ext: &[f32], m: usize, k: f32, out: &mut [f32]) {
+    let g = m + 2;
+    if ext.len() < g * g || out.len() < m * m {
+        return;
+    }
+    let at = |r: usize, c: usize| ext[r * g + c];
+    for r in 0..m {
+        for c in 0..m {
+            let v = at(r + 1, c + 1);
+            let lap = 4.0 * v - at(r, c + 1) - at(r + 2, c + 1) - at(r + 1, c) - at(r + 1, c + 2);
+            out[r * m + c] = v + k * lap;
+        }
+    }
+}
+
+/// Split the `(n + 2·border)²` cell means of `cells` into black and white; return the data
+/// bits, polarity and clearance, or `None` when the Otsu or border test fails.
+fn classify(cells: &[f32], n: usize, p: &DecodeParams) -> Option<Cells> {
+    let b = p.border_bits;
+    let m = n + 2 * b;
+    if m > MAX_GRID || n == 0 || n > 8 || cells.len() < m * m {
+        return None;
+    }
     let cells = &cells[..m * m];
     let thr = otsu(cells, p.min_std_dev)?;
     let is_border = |r: usize, c: usize| r < b || c < b || r >= m - b || c >= m - b;

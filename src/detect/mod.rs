@@ -317,6 +317,8 @@ impl Detector {
             error_correction_rate: p.error_correction_rate,
             detect_inverted: p.detect_inverted_marker,
             min_confidence: p.min_confidence as f32,
+            sharpening: p.decode_sharpening as f32,
+            sharpen_max_cell_px: p.sharpen_max_cell_px as f32,
         };
         self.decoded.clear();
         self.decoded.resize(self.candidates.len(), None);

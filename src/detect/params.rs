@@ -110,6 +110,13 @@ pub struct DetectorParams {
     /// Candidates whose cells separate less cleanly than this are rejected (the confidence
     /// of `Marker::confidence`, 0..=1; 0 keeps everything that decodes).
     pub min_confidence: f64,
+    /// Small candidates (cells at most `sharpen_max_cell_px` wide) whose cells decode to no
+    /// code are read a second time with the cell means sharpened by this weight (AprilTag 3's
+    /// `decode_sharpening`, same default 0.25): blur greys a 1.5–2.5 px cell towards its
+    /// neighbours. 0 turns the second reading off.
+    pub decode_sharpening: f64,
+    /// Largest cell (px) given the sharpened second reading.
+    pub sharpen_max_cell_px: f64,
     /// Corner refinement method (on by default).
     pub corner_refinement: CornerRefinement,
     /// Gamma the image was stored with, for reading edges in light (see `refine`): 1 reads the
@@ -149,6 +156,8 @@ impl Default for DetectorParams {
             min_otsu_std_dev: 5.0,
             error_correction_rate: 0.5,
             min_confidence: 0.0,
+            decode_sharpening: 0.25,
+            sharpen_max_cell_px: 4.0,
             corner_refinement: CornerRefinement::Lines,
             edge_gamma: 1.0,
             detect_inverted_marker: false,
@@ -258,6 +267,8 @@ impl DetectorParams {
             1.0,
         )?;
         finite("min_confidence", self.min_confidence, 0.0, 1.0)?;
+        finite("decode_sharpening", self.decode_sharpening, 0.0, 4.0)?;
+        finite("sharpen_max_cell_px", self.sharpen_max_cell_px, 0.0, 1024.0)?;
         finite("edge_gamma", self.edge_gamma, 1.0, 3.0)?;
         if self.threads == 0 || self.threads > 256 {
             crate::fail!("threads must be 1..=256 (got {})", self.threads);
