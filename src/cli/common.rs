@@ -50,6 +50,10 @@ pub struct DetectorArgs {
     /// image side); a smaller value keeps the search of large images at finer levels (slower).
     #[arg(long, value_name = "PX")]
     pub min_marker_px: Option<f64>,
+    /// The candidate search runs on the coarsest pyramid level at which the smallest marker
+    /// wanted is still this wide in level pixels (default 12).
+    #[arg(long, value_name = "PX")]
+    pub search_marker_px: Option<f64>,
     /// Skip subpixel corner refinement (faster, less accurate).
     #[arg(long)]
     pub no_refine: bool,
@@ -91,6 +95,9 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
     }
     if let Some(v) = a.min_marker_px {
         p.min_marker_px = v;
+    }
+    if let Some(v) = a.search_marker_px {
+        p.search_marker_px = v;
     }
     if let Some(k) = a.decode_sharpening {
         p.decode_sharpening = k;

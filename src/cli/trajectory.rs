@@ -275,6 +275,7 @@ fn marker_pose(args: &Args) -> anyhow::Result<MarkerView> {
         min_confidence: None,
         min_marker_px: None,
         decode_sharpening: None,
+        search_marker_px: None,
         thresh_constant: None,
         no_refine: false,
         edge_gamma: None,

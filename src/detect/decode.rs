@@ -166,6 +166,22 @@ pub fn decode(
     p: &DecodeParams,
 ) -> Option<Decoded> {
     let h = SquareToQuad::new(corners)?;
+    let mut cells = [0f32; MAX_GRID * MAX_GRID];
+    let mut best: Option<Decoded> = None;
+    let mut last_size = 0usize;
+    let mut bits: Option<Cells> = None;
+    for (di, d) in dicts.iter().enumerate() {
+        let n = d.marker_size;
+        if n != last_size {
+            last_size = n;
+            read_grid(img, &h, n + 2 * p.border_bits, p, &mut cells);
+            bits = classify(&cells, n, p);
+        }
+        try_match(d, di, bits, p, &mut best);
+    }
+    if best.is_some() || p.sharpening <= 0.0 {
+        return best;
+    }
     // A small marker's cells are blurred into their neighbours (a white cell between black
     // ones reads grey): when its plain reading decodes nothing, the cells are read again
     // sharpened, as AprilTag 3 does. Only small quads: large cells are not blurred across.
@@ -176,47 +192,27 @@ pub fn decode(
         })
         .sum::<f32>();
     let widest = dicts.iter().map(|d| d.marker_size).max().unwrap_or(0) + 2 * p.border_bits;
-    let small = p.sharpening > 0.0 && per < 4.0 * widest as f32 * p.sharpen_max_cell_px;
-    // Small quads read the grid with the ring of cells around it (the quiet zone) once: the
-    // plain reading is its inside, the sharpened one needs the ring.
-    let mut ext = [0f32; MAX_GRID * MAX_GRID];
-    let mut ext_size = 0usize;
-    let mut best: Option<Decoded> = None;
-    let mut last_size = 0usize;
-    let mut bits: Option<Cells> = None;
-    for (di, d) in dicts.iter().enumerate() {
-        let n = d.marker_size;
-        if n != last_size {
-            last_size = n;
-            let m = n + 2 * p.border_bits;
-            let mut cells = [0f32; MAX_GRID * MAX_GRID];
-            if small && read_ring(img, &h, m, p, &mut ext) {
-                ext_size = n;
-                inner_cells(&ext, m, 0.0, &mut cells);
-            } else {
-                ext_size = 0;
-                read_grid(img, &h, m, p, &mut cells);
-            }
-            bits = classify(&cells, n, p);
-        }
-        try_match(d, di, bits, p, &mut best);
+    if per >= 4.0 * widest as f32 * p.sharpen_max_cell_px {
+        return None;
     }
-    if best.is_some() || !small {
-        return best;
-    }
+    // `cells` holds the plain reading of the last size; other sizes are read again.
+    let mut have = last_size;
     last_size = 0;
     for (di, d) in dicts.iter().enumerate() {
         let n = d.marker_size;
         if n != last_size {
             last_size = n;
             let m = n + 2 * p.border_bits;
-            bits = None;
-            if n == ext_size || read_ring(img, &h, m, p, &mut ext) {
-                ext_size = n;
-                let mut cells = [0f32; MAX_GRID * MAX_GRID];
-                inner_cells(&ext, m, p.sharpening, &mut cells);
-                bits = classify(&cells, n, p);
+            if n != have {
+                read_grid(img, &h, m, p, &mut cells);
+                have = n;
             }
+            let mut sharp = [0f32; MAX_GRID * MAX_GRID];
+            bits = if sharpened(img, &h, &cells, m, p.sharpening, &mut sharp) {
+                classify(&sharp, n, p)
+            } else {
+                None
+            };
         }
         try_match(d, di, bits, p, &mut best);
     }
@@ -391,53 +387,61 @@ fn read_grid(img: ImageView<'_>, h: &SquareToQuad, m: usize, p: &DecodeParams, c
     }
 }
 
-/// The `(m + 2)²` grid of the marker and the ring of cells around it (its quiet zone) into
-/// `ext`, read as [`read_cells`] reads a marker, through the quad that the same homography
-/// gives the square `[−1/m, 1 + 1/m]²` (exact: four points fix a homography), so its inside
-/// is the plain reading. False (nothing read) when `m + 2` exceeds [`MAX_GRID`].
-fn read_ring(
+/// The plain `m × m` cell means `cells` sharpened with the Laplacian by `k` into `out`:
+/// `v + k·(4v − Σ 4-neighbours)`. The outer border cells' missing neighbours are the ring of
+/// cells just outside the marker (its quiet zone), sampled once each at its centre (only this
+/// needs the ring; one sample is enough for a neighbour), so the border is sharpened against
+/// what really surrounds it. False when `m` is 0 or too large.
+fn sharpened(
     img: ImageView<'_>,
     h: &SquareToQuad,
+    cells: &[f32],
     m: usize,
-    p: &DecodeParams,
-    ext: &mut [f32],
+    k: f32,
+    out: &mut [f32],
 ) -> bool {
-    let g = m + 2;
-    if m == 0 || g > MAX_GRID || ext.len() < g * g {
+    if m == 0 || m > MAX_GRID || cells.len() < m * m || out.len() < m * m {
         return false;
     }
-    let (lo, hi) = (-1.0 / m as f32, 1.0 + 1.0 / m as f32);
-    let Some(he) = SquareToQuad::new(&[h.map(lo, lo), h.map(hi, lo), h.map(hi, hi), h.map(lo, hi)])
-    else {
-        return false;
+    let inv = 1.0 / m as f32;
+    let at = |u: f32, v: f32| {
+        let q = h.map(u * inv, v * inv);
+        sample(&img, q[0], q[1])
     };
-    read_cells(
-        img,
-        &he,
-        g,
-        p.samples_per_cell.max(1),
-        p.margin,
-        &mut ext[..g * g],
-    );
-    true
-}
-
-/// The marker's `m × m` cells from the ring grid `ext` of [`read_ring`], sharpened with the
-/// Laplacian by `k`: `v + k·(4v − Σ 4-neighbours)` (k = 0: as read). The outer border cells'
-/// neighbours are the ring's cells, so the border is sharpened against what really surrounds it.
-fn inner_cells(ext: &[f32], m: usize, k: f32, out: &mut [f32]) {
-    let g = m + 2;
-    if ext.len() < g * g || out.len() < m * m {
-        return;
+    // Ring cell centres: above row 0, below row m − 1, left of column 0, right of column m − 1.
+    let (mut top, mut bottom) = ([0f32; MAX_GRID], [0f32; MAX_GRID]);
+    let (mut left, mut right) = ([0f32; MAX_GRID], [0f32; MAX_GRID]);
+    let far = m as f32 + 0.5;
+    for i in 0..m {
+        let t = i as f32 + 0.5;
+        top[i] = at(t, -0.5);
+        bottom[i] = at(t, far);
+        left[i] = at(-0.5, t);
+        right[i] = at(far, t);
     }
-    let at = |r: usize, c: usize| ext[r * g + c];
     for r in 0..m {
         for c in 0..m {
-            let v = at(r + 1, c + 1);
-            let lap = 4.0 * v - at(r, c + 1) - at(r + 2, c + 1) - at(r + 1, c) - at(r + 1, c + 2);
-            out[r * m + c] = v + k * lap;
+            let v = cells[r * m + c];
+            let up = if r > 0 {
+                cells[(r - 1) * m + c]
+            } else {
+                top[c]
+            };
+            let down = if r + 1 < m {
+                cells[(r + 1) * m + c]
+            } else {
+                bottom[c]
+            };
+            let l = if c > 0 { cells[r * m + c - 1] } else { left[r] };
+            let rt = if c + 1 < m {
+                cells[r * m + c + 1]
+            } else {
+                right[r]
+            };
+            out[r * m + c] = v + k * (4.0 * v - up - down - l - rt);
         }
     }
+    true
 }
 
 /// Split the `(n + 2·border)²` cell means of `cells` into black and white; return the data
