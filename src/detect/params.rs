@@ -113,9 +113,17 @@ pub struct DetectorParams {
     /// Small candidates (cells at most `sharpen_max_cell_px` wide) whose cells decode to no
     /// code are read a second time with the cell means sharpened by this weight (AprilTag 3's
     /// `decode_sharpening`, same default 0.25): blur greys a 1.5–2.5 px cell towards its
-    /// neighbours. 0 turns the second reading off.
+    /// neighbours, and most small markers lost were lost there (their quads were found; the
+    /// border test or the code failed even at the true corners: `examples/loss_stages.rs`).
+    /// 0 turns the second reading off. Measured (`markerloc detect`, 0 against 0.25): the
+    /// standard sets 0.972 (< 30 px 0.908) → 0.988 (0.961) at 640x480 and 0.940 (0.774) →
+    /// 0.960 (0.849) at 1280x720, `scripts/bench_peers.py`'s tag36h11 640x480 set 0.867
+    /// (< 20 px 0.38) → 0.922 (0.62), 0 wrong ids, for 3–5 % more CPU; 0.5 the same within a
+    /// marker. Marker-free clutter (68 images × 6 dictionaries): one more detection, in
+    /// DICT_4X4_1000 (1000 codes of 16 bits: the densest dictionary).
     pub decode_sharpening: f64,
-    /// Largest cell (px) given the sharpened second reading.
+    /// Largest cell (px) given the sharpened second reading: 4 finds what 8 finds; 2 loses
+    /// most of the gain (tag36h11 640x480 0.883, the 640x480 standard set 0.972).
     pub sharpen_max_cell_px: f64,
     /// Corner refinement method (on by default).
     pub corner_refinement: CornerRefinement,
