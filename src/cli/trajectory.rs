@@ -274,6 +274,8 @@ fn marker_pose(args: &Args) -> anyhow::Result<MarkerView> {
         half_resolution_min_window: None,
         min_confidence: None,
         min_marker_px: None,
+        decode_sharpening: None,
+        search_marker_px: None,
         thresh_constant: None,
         thresh_contrast: None,
         local_levels: None,

@@ -37,9 +37,16 @@ pub struct DecodeParams {
     pub detect_inverted: bool,
     /// Candidates whose confidence is below this are rejected.
     pub min_confidence: f32,
-    /// When the one-threshold reading finds no code, read the cells again against local levels
+    /// When the one-threshold readings find no code, read the cells again against local levels
     /// (see [`read_bits_local`]); 0 = off, else the clearance every data cell needs there.
     pub local_levels_min_clearance: f32,
+    /// Weight of the Laplacian sharpening of the cell means (AprilTag 3's `decode_sharpening`)
+    /// in the second reading of a small candidate whose plain reading decoded nothing; 0 = no
+    /// second reading.
+    pub sharpening: f32,
+    /// Cells at most this wide (full-resolution px, the quad's mean side over the grid side)
+    /// get the sharpened second reading.
+    pub sharpen_max_cell_px: f32,
 }
 
 /// A projective map from the marker grid square `[0,1]²` to the image (Heckbert's closed form of
@@ -162,52 +169,104 @@ pub fn decode(
     p: &DecodeParams,
 ) -> Option<Decoded> {
     let h = SquareToQuad::new(corners)?;
-    let best = decode_with(img, &h, dicts, p, read_bits);
+    let best = decode_global(img, &h, corners, dicts, p);
     if best.is_some() || p.local_levels_min_clearance <= 0.0 {
         return best;
     }
     decode_with(img, &h, dicts, p, read_bits_local)
 }
 
-/// [`decode`] with one way of reading the cells.
-fn decode_with(
+/// [`decode`] against one threshold for all cells: the plain reading, then, for a small
+/// candidate that decodes nothing, the sharpened one.
+fn decode_global(
     img: ImageView<'_>,
     h: &SquareToQuad,
+    corners: &[[f32; 2]; 4],
     dicts: &[Dictionary],
     p: &DecodeParams,
-    read: fn(ImageView<'_>, &SquareToQuad, usize, &DecodeParams) -> Option<Cells>,
 ) -> Option<Decoded> {
+    let mut cells = [0f32; MAX_GRID * MAX_GRID];
     let mut best: Option<Decoded> = None;
     let mut last_size = 0usize;
     let mut bits: Option<Cells> = None;
     for (di, d) in dicts.iter().enumerate() {
         let n = d.marker_size;
         if n != last_size {
-            bits = read(img, h, n, p);
             last_size = n;
+            read_grid(img, h, n + 2 * p.border_bits, p, &mut cells);
+            bits = classify(&cells, n, p);
         }
-        let Some(cells) = bits else {
-            continue;
-        };
-        let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
-        if let Some(m) = d.identify(cells.code, max_err) {
-            let confidence = cells.confidence(m.hamming);
-            if confidence < p.min_confidence {
-                continue;
+        try_match(d, di, bits, p, &mut best);
+    }
+    if best.is_some() || p.sharpening <= 0.0 {
+        return best;
+    }
+    // A small marker's cells are blurred into their neighbours (a white cell between black
+    // ones reads grey): when its plain reading decodes nothing, the cells are read again
+    // sharpened, as AprilTag 3 does. Only small quads: large cells are not blurred across.
+    let per = (0..4)
+        .map(|k| {
+            let (a, b) = (corners[k], corners[(k + 1) % 4]);
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+        })
+        .sum::<f32>();
+    let widest = dicts.iter().map(|d| d.marker_size).max().unwrap_or(0) + 2 * p.border_bits;
+    if per >= 4.0 * widest as f32 * p.sharpen_max_cell_px {
+        return None;
+    }
+    // `cells` holds the plain reading of the last size; other sizes are read again.
+    let mut have = last_size;
+    last_size = 0;
+    for (di, d) in dicts.iter().enumerate() {
+        let n = d.marker_size;
+        if n != last_size {
+            last_size = n;
+            let m = n + 2 * p.border_bits;
+            if n != have {
+                read_grid(img, h, m, p, &mut cells);
+                have = n;
             }
-            if best.is_none_or(|b| m.hamming < b.hamming) {
-                best = Some(Decoded {
-                    dict: di,
-                    id: m.id,
-                    rotation: m.rotation,
-                    hamming: m.hamming,
-                    inverted: cells.inverted,
-                    confidence,
-                });
-            }
+            let mut sharp = [0f32; MAX_GRID * MAX_GRID];
+            bits = if sharpened(img, h, &cells, m, p.sharpening, &mut sharp) {
+                classify(&sharp, n, p)
+            } else {
+                None
+            };
         }
+        try_match(d, di, bits, p, &mut best);
     }
     best
+}
+
+/// Look `bits` up in `d` (the `di`-th dictionary); keep the match in `best` when it corrects
+/// fewer bits than the one there.
+fn try_match(
+    d: &Dictionary,
+    di: usize,
+    bits: Option<Cells>,
+    p: &DecodeParams,
+    best: &mut Option<Decoded>,
+) {
+    let Some(cells) = bits else {
+        return;
+    };
+    let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
+    if let Some(m) = d.identify(cells.code, max_err) {
+        let confidence = cells.confidence(m.hamming);
+        if confidence < p.min_confidence {
+            return;
+        }
+        if best.is_none_or(|b| m.hamming < b.hamming) {
+            *best = Some(Decoded {
+                dict: di,
+                id: m.id,
+                rotation: m.rotation,
+                hamming: m.hamming,
+                inverted: cells.inverted,
+                confidence,
+            });
+        }
+    }
 }
 
 /// The means of the `m × m` grid cells of the quad `corners` (expanded to the marker's outer
@@ -228,6 +287,82 @@ pub fn cell_means(
     }
     read_cells(img, &h, m, p.samples_per_cell.max(1), p.margin, out);
     true
+}
+
+/// Why [`decode`] refused (or took) a candidate, for loss accounting (`examples/loss_stages.rs`);
+/// not on the hot path.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    /// The quad has no homography.
+    Degenerate,
+    /// The cell means are too flat (Otsu's standard-deviation test).
+    Flat,
+    /// Too many border cells read white: `white` of them, `allowed` allowed.
+    Border { white: usize, allowed: usize },
+    /// The data bits are `hamming` bits from the nearest code, more than `max_err` corrected.
+    Code { hamming: u32, max_err: u32 },
+    /// Decoded (with this many corrected bits).
+    Decoded { hamming: u32 },
+}
+
+/// [`decode`] against the first dictionary, saying which test decided.
+pub fn diagnose(
+    img: ImageView<'_>,
+    corners: &[[f32; 2]; 4],
+    d: &Dictionary,
+    p: &DecodeParams,
+) -> Verdict {
+    let Some(h) = SquareToQuad::new(corners) else {
+        return Verdict::Degenerate;
+    };
+    let (n, b) = (d.marker_size, p.border_bits);
+    let m = n + 2 * b;
+    if m > MAX_GRID || n == 0 || n > 8 {
+        return Verdict::Degenerate;
+    }
+    let mut cells = [0f32; MAX_GRID * MAX_GRID];
+    read_cells(
+        img,
+        &h,
+        m,
+        p.samples_per_cell.max(1),
+        p.margin,
+        &mut cells[..m * m],
+    );
+    let Some(thr) = otsu(&cells[..m * m], p.min_std_dev) else {
+        return Verdict::Flat;
+    };
+    let mut white = 0;
+    let mut total = 0;
+    for r in 0..m {
+        for c in 0..m {
+            if r < b || c < b || r >= m - b || c >= m - b {
+                total += 1;
+                white += (cells[r * m + c] > thr) as usize;
+            }
+        }
+    }
+    let allowed = (total as f64 * p.max_border_error_rate).floor() as usize;
+    if white > allowed {
+        return Verdict::Border { white, allowed };
+    }
+    let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
+    let Some(cells) = classify(&cells, n, p) else {
+        return Verdict::Flat;
+    };
+    match d.identify(cells.code, u32::MAX) {
+        Some(mm) if mm.hamming <= max_err => Verdict::Decoded {
+            hamming: mm.hamming,
+        },
+        Some(mm) => Verdict::Code {
+            hamming: mm.hamming,
+            max_err,
+        },
+        None => Verdict::Code {
+            hamming: u32::MAX,
+            max_err,
+        },
+    }
 }
 
 /// What the grid of one candidate read.
@@ -257,23 +392,85 @@ impl Cells {
     }
 }
 
-/// Sample the `(n + 2·border)²` grid; return the data bits, polarity and clearance, or `None`
-/// when the border test fails.
-fn read_bits(img: ImageView<'_>, h: &SquareToQuad, n: usize, p: &DecodeParams) -> Option<Cells> {
+/// The plain `m × m` cell means into `cells`.
+fn read_grid(img: ImageView<'_>, h: &SquareToQuad, m: usize, p: &DecodeParams, cells: &mut [f32]) {
+    if m <= MAX_GRID {
+        read_cells(
+            img,
+            h,
+            m,
+            p.samples_per_cell.max(1),
+            p.margin,
+            &mut cells[..m * m],
+        );
+    }
+}
+
+/// The plain `m × m` cell means `cells` sharpened with the Laplacian by `k` into `out`:
+/// `v + k·(4v − Σ 4-neighbours)`. The outer border cells' missing neighbours are the ring of
+/// cells just outside the marker (its quiet zone), sampled once each at its centre (only this
+/// needs the ring; one sample is enough for a neighbour), so the border is sharpened against
+/// what really surrounds it. False when `m` is 0 or too large.
+fn sharpened(
+    img: ImageView<'_>,
+    h: &SquareToQuad,
+    cells: &[f32],
+    m: usize,
+    k: f32,
+    out: &mut [f32],
+) -> bool {
+    if m == 0 || m > MAX_GRID || cells.len() < m * m || out.len() < m * m {
+        return false;
+    }
+    let inv = 1.0 / m as f32;
+    let at = |u: f32, v: f32| {
+        let q = h.map(u * inv, v * inv);
+        sample(&img, q[0], q[1])
+    };
+    // Ring cell centres: above row 0, below row m − 1, left of column 0, right of column m − 1.
+    let (mut top, mut bottom) = ([0f32; MAX_GRID], [0f32; MAX_GRID]);
+    let (mut left, mut right) = ([0f32; MAX_GRID], [0f32; MAX_GRID]);
+    let far = m as f32 + 0.5;
+    for i in 0..m {
+        let t = i as f32 + 0.5;
+        top[i] = at(t, -0.5);
+        bottom[i] = at(t, far);
+        left[i] = at(-0.5, t);
+        right[i] = at(far, t);
+    }
+    for r in 0..m {
+        for c in 0..m {
+            let v = cells[r * m + c];
+            let up = if r > 0 {
+                cells[(r - 1) * m + c]
+            } else {
+                top[c]
+            };
+            let down = if r + 1 < m {
+                cells[(r + 1) * m + c]
+            } else {
+                bottom[c]
+            };
+            let l = if c > 0 { cells[r * m + c - 1] } else { left[r] };
+            let rt = if c + 1 < m {
+                cells[r * m + c + 1]
+            } else {
+                right[r]
+            };
+            out[r * m + c] = v + k * (4.0 * v - up - down - l - rt);
+        }
+    }
+    true
+}
+
+/// Split the `(n + 2·border)²` cell means of `cells` into black and white; return the data
+/// bits, polarity and clearance, or `None` when the Otsu or border test fails.
+fn classify(cells: &[f32], n: usize, p: &DecodeParams) -> Option<Cells> {
     let b = p.border_bits;
     let m = n + 2 * b;
-    if m > MAX_GRID || n == 0 || n > 8 {
+    if m > MAX_GRID || n == 0 || n > 8 || cells.len() < m * m {
         return None;
     }
-    let mut cells = [0f32; MAX_GRID * MAX_GRID];
-    read_cells(
-        img,
-        h,
-        m,
-        p.samples_per_cell.max(1),
-        p.margin,
-        &mut cells[..m * m],
-    );
     let cells = &cells[..m * m];
     let thr = otsu(cells, p.min_std_dev)?;
     let is_border = |r: usize, c: usize| r < b || c < b || r >= m - b || c >= m - b;
@@ -317,6 +514,186 @@ fn read_bits(img: ImageView<'_>, h: &SquareToQuad, n: usize, p: &DecodeParams) -
     })
 }
 
+/// Σ over the cells of `min(1, |v − thr| / ((W − B)/2))`, with B and W the means of the
+/// cells below and above `thr`: how far each cell sits from the threshold, relative to the
+/// marker's own black/white contrast (so a faint print is not penalised for being faint).
+fn clearance(cells: &[f32], thr: f32) -> f32 {
+    let (mut lo, mut nlo, mut hi, mut nhi) = (0f32, 0usize, 0f32, 0usize);
+    for &v in cells {
+        if v > thr {
+            hi += v;
+            nhi += 1;
+        } else {
+            lo += v;
+            nlo += 1;
+        }
+    }
+    if nlo == 0 || nhi == 0 {
+        return 0.0;
+    }
+    let half = 0.5 * (hi / nhi as f32 - lo / nlo as f32);
+    // NaN (no contrast measured) is refused as well as zero.
+    if half.is_nan() || half <= 0.0 {
+        return 0.0;
+    }
+    cells
+        .iter()
+        .map(|&v| ((v - thr).abs() / half).min(1.0))
+        .sum()
+}
+
+/// The mean of each cell of the `m × m` grid, from `s × s` samples per cell (a margin of the
+/// cell ignored on every side), into `cells` (row-major).
+///
+/// Written for speed (this is most of decoding): the sample coordinates of a grid row are
+/// computed once, the projective map's terms that depend on the row only once per sample row,
+/// one division per sample (`1/w`, then two products), and when the quad lies inside the image
+/// with a pixel to spare — so every sample does — the bilinear sample skips the clamping.
+fn read_cells(
+    img: ImageView<'_>,
+    h: &SquareToQuad,
+    m: usize,
+    s: usize,
+    margin: f32,
+    cells: &mut [f32],
+) {
+    // `samples_per_cell` is at most 16 (`DetectorParams::validate`).
+    const MAX_SAMPLES: usize = MAX_GRID * 16;
+    let s = s.min(16);
+    let n = m * s;
+    if m == 0 || m > MAX_GRID || cells.len() < m * m {
+        return;
+    }
+    let inv_m = 1.0 / m as f32;
+    let span = (1.0 - 2.0 * margin) / s as f32;
+    let norm = 1.0 / (s * s) as f32;
+    // Grid coordinate of sample k along a side (cell k / s, sub-sample k % s).
+    let mut t = [0f32; MAX_SAMPLES];
+    for (k, v) in t[..n].iter_mut().enumerate() {
+        *v = ((k / s) as f32 + margin + ((k % s) as f32 + 0.5) * span) * inv_m;
+    }
+    let t = &t[..n];
+    let hm = &h.m;
+    let inside = h.corners_inside(img.width(), img.height());
+    cells[..m * m].fill(0.0);
+    for (rk, &v) in t.iter().enumerate() {
+        let row = &mut cells[(rk / s) * m..(rk / s + 1) * m];
+        let (bx, by, bw) = (hm[1] * v + hm[2], hm[4] * v + hm[5], hm[7] * v + 1.0);
+        for (ck, &u) in t.iter().enumerate() {
+            let w = hm[6] * u + bw;
+            let w = if w.abs() < 1e-6 { 1e-6 } else { w };
+            let iw = 1.0 / w;
+            let (x, y) = ((hm[0] * u + bx) * iw, (hm[3] * u + by) * iw);
+            let val = if inside {
+                sample_inside(&img, x, y)
+            } else {
+                sample(&img, x, y)
+            };
+            row[ck / s] += val;
+        }
+    }
+    for c in &mut cells[..m * m] {
+        *c *= norm;
+    }
+}
+
+/// [`sample`] for a point known to lie in `[0, w − 2] × [0, h − 2]` (no clamping; a point
+/// outside still gets [`sample`]'s answer, never a panic).
+#[inline(always)]
+fn sample_inside(img: &ImageView<'_>, x: f32, y: f32) -> f32 {
+    // Negative or NaN truncates to 0 and then fails the range checks below.
+    if !(x >= 0.0 && y >= 0.0) {
+        return sample(img, x, y);
+    }
+    let (x0, y0) = (x as usize, y as usize);
+    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    let (data, stride) = (img.data(), img.stride());
+    let i = y0 * stride + x0;
+    match (
+        x0 + 1 < img.width() && y0 + 1 < img.height(),
+        data.get(i..i + 2),
+        data.get(i + stride..i + stride + 2),
+    ) {
+        (true, Some(r0), Some(r1)) => {
+            let top = r0[0] as f32 + (r0[1] as f32 - r0[0] as f32) * fx;
+            let bot = r1[0] as f32 + (r1[1] as f32 - r1[0] as f32) * fx;
+            top + (bot - top) * fy
+        }
+        _ => sample(img, x, y),
+    }
+}
+
+/// Otsu's threshold of a small set of values (the cell means), or `None` when their standard
+/// deviation is below `min_std` (a flat patch carries no code).
+fn otsu(v: &[f32], min_std: f32) -> Option<f32> {
+    let n = v.len();
+    let mut sorted = [0f32; MAX_GRID * MAX_GRID];
+    let sorted = &mut sorted[..n];
+    sorted.copy_from_slice(v);
+    sorted.sort_unstable_by(|a, b| a.total_cmp(b));
+    let total: f32 = sorted.iter().sum();
+    let mean = total / n as f32;
+    let var = sorted.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / n as f32;
+    if var.sqrt() < min_std || !var.is_finite() {
+        return None;
+    }
+    let mut best = f32::MIN;
+    let mut thr = mean;
+    let mut left = 0.0f32;
+    for k in 1..n {
+        left += sorted[k - 1];
+        let (n0, n1) = (k as f32, (n - k) as f32);
+        let (m0, m1) = (left / n0, (total - left) / n1);
+        let between = n0 * n1 * (m0 - m1) * (m0 - m1);
+        if between > best && sorted[k] > sorted[k - 1] {
+            best = between;
+            thr = 0.5 * (sorted[k - 1] + sorted[k]);
+        }
+    }
+    Some(thr)
+}
+
+/// [`decode`] with one way of reading the cells.
+fn decode_with(
+    img: ImageView<'_>,
+    h: &SquareToQuad,
+    dicts: &[Dictionary],
+    p: &DecodeParams,
+    read: fn(ImageView<'_>, &SquareToQuad, usize, &DecodeParams) -> Option<Cells>,
+) -> Option<Decoded> {
+    let mut best: Option<Decoded> = None;
+    let mut last_size = 0usize;
+    let mut bits: Option<Cells> = None;
+    for (di, d) in dicts.iter().enumerate() {
+        let n = d.marker_size;
+        if n != last_size {
+            bits = read(img, h, n, p);
+            last_size = n;
+        }
+        let Some(cells) = bits else {
+            continue;
+        };
+        let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
+        if let Some(m) = d.identify(cells.code, max_err) {
+            let confidence = cells.confidence(m.hamming);
+            if confidence < p.min_confidence {
+                continue;
+            }
+            if best.is_none_or(|b| m.hamming < b.hamming) {
+                best = Some(Decoded {
+                    dict: di,
+                    id: m.id,
+                    rotation: m.rotation,
+                    hamming: m.hamming,
+                    inverted: cells.inverted,
+                    confidence,
+                });
+            }
+        }
+    }
+    best
+}
+
 /// Smallest cell (px) read against local levels ([`read_bits_local`]).
 const LOCAL_MIN_CELL_PX: f32 = 3.0;
 /// Least step from border to quiet zone, as a fraction of the largest step round the marker.
@@ -326,7 +703,7 @@ const LOCAL_MAX_EXCESS: f32 = 2.0;
 
 /// Read the grid against levels that vary across the marker, for light that changes within
 /// it: a cast shadow's edge across the marker, or a glare spot whose side is clipped white.
-/// One threshold for all cells (Otsu in [`read_bits`]) then splits the border itself (the lit
+/// One threshold for all cells (Otsu in [`classify`]) then splits the border itself (the lit
 /// black reads white against the shadowed white, or the black under the glare reads white),
 /// so the marker fails the border test although each cell is clear against its neighbours.
 ///
@@ -482,145 +859,6 @@ fn read_bits_local(
         clean,
         cells: m * m,
     })
-}
-
-/// Σ over the cells of `min(1, |v − thr| / ((W − B)/2))`, with B and W the means of the
-/// cells below and above `thr`: how far each cell sits from the threshold, relative to the
-/// marker's own black/white contrast (so a faint print is not penalised for being faint).
-fn clearance(cells: &[f32], thr: f32) -> f32 {
-    let (mut lo, mut nlo, mut hi, mut nhi) = (0f32, 0usize, 0f32, 0usize);
-    for &v in cells {
-        if v > thr {
-            hi += v;
-            nhi += 1;
-        } else {
-            lo += v;
-            nlo += 1;
-        }
-    }
-    if nlo == 0 || nhi == 0 {
-        return 0.0;
-    }
-    let half = 0.5 * (hi / nhi as f32 - lo / nlo as f32);
-    // NaN (no contrast measured) is refused as well as zero.
-    if half.is_nan() || half <= 0.0 {
-        return 0.0;
-    }
-    cells
-        .iter()
-        .map(|&v| ((v - thr).abs() / half).min(1.0))
-        .sum()
-}
-
-/// The mean of each cell of the `m × m` grid, from `s × s` samples per cell (a margin of the
-/// cell ignored on every side), into `cells` (row-major).
-///
-/// Written for speed (this is most of decoding): the sample coordinates of a grid row are
-/// computed once, the projective map's terms that depend on the row only once per sample row,
-/// one division per sample (`1/w`, then two products), and when the quad lies inside the image
-/// with a pixel to spare — so every sample does — the bilinear sample skips the clamping.
-fn read_cells(
-    img: ImageView<'_>,
-    h: &SquareToQuad,
-    m: usize,
-    s: usize,
-    margin: f32,
-    cells: &mut [f32],
-) {
-    // `samples_per_cell` is at most 16 (`DetectorParams::validate`).
-    const MAX_SAMPLES: usize = MAX_GRID * 16;
-    let s = s.min(16);
-    let n = m * s;
-    if m == 0 || m > MAX_GRID || cells.len() < m * m {
-        return;
-    }
-    let inv_m = 1.0 / m as f32;
-    let span = (1.0 - 2.0 * margin) / s as f32;
-    let norm = 1.0 / (s * s) as f32;
-    // Grid coordinate of sample k along a side (cell k / s, sub-sample k % s).
-    let mut t = [0f32; MAX_SAMPLES];
-    for (k, v) in t[..n].iter_mut().enumerate() {
-        *v = ((k / s) as f32 + margin + ((k % s) as f32 + 0.5) * span) * inv_m;
-    }
-    let t = &t[..n];
-    let hm = &h.m;
-    let inside = h.corners_inside(img.width(), img.height());
-    cells[..m * m].fill(0.0);
-    for (rk, &v) in t.iter().enumerate() {
-        let row = &mut cells[(rk / s) * m..(rk / s + 1) * m];
-        let (bx, by, bw) = (hm[1] * v + hm[2], hm[4] * v + hm[5], hm[7] * v + 1.0);
-        for (ck, &u) in t.iter().enumerate() {
-            let w = hm[6] * u + bw;
-            let w = if w.abs() < 1e-6 { 1e-6 } else { w };
-            let iw = 1.0 / w;
-            let (x, y) = ((hm[0] * u + bx) * iw, (hm[3] * u + by) * iw);
-            let val = if inside {
-                sample_inside(&img, x, y)
-            } else {
-                sample(&img, x, y)
-            };
-            row[ck / s] += val;
-        }
-    }
-    for c in &mut cells[..m * m] {
-        *c *= norm;
-    }
-}
-
-/// [`sample`] for a point known to lie in `[0, w − 2] × [0, h − 2]` (no clamping; a point
-/// outside still gets [`sample`]'s answer, never a panic).
-#[inline(always)]
-fn sample_inside(img: &ImageView<'_>, x: f32, y: f32) -> f32 {
-    // Negative or NaN truncates to 0 and then fails the range checks below.
-    if !(x >= 0.0 && y >= 0.0) {
-        return sample(img, x, y);
-    }
-    let (x0, y0) = (x as usize, y as usize);
-    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-    let (data, stride) = (img.data(), img.stride());
-    let i = y0 * stride + x0;
-    match (
-        x0 + 1 < img.width() && y0 + 1 < img.height(),
-        data.get(i..i + 2),
-        data.get(i + stride..i + stride + 2),
-    ) {
-        (true, Some(r0), Some(r1)) => {
-            let top = r0[0] as f32 + (r0[1] as f32 - r0[0] as f32) * fx;
-            let bot = r1[0] as f32 + (r1[1] as f32 - r1[0] as f32) * fx;
-            top + (bot - top) * fy
-        }
-        _ => sample(img, x, y),
-    }
-}
-
-/// Otsu's threshold of a small set of values (the cell means), or `None` when their standard
-/// deviation is below `min_std` (a flat patch carries no code).
-fn otsu(v: &[f32], min_std: f32) -> Option<f32> {
-    let n = v.len();
-    let mut sorted = [0f32; MAX_GRID * MAX_GRID];
-    let sorted = &mut sorted[..n];
-    sorted.copy_from_slice(v);
-    sorted.sort_unstable_by(|a, b| a.total_cmp(b));
-    let total: f32 = sorted.iter().sum();
-    let mean = total / n as f32;
-    let var = sorted.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / n as f32;
-    if var.sqrt() < min_std || !var.is_finite() {
-        return None;
-    }
-    let mut best = f32::MIN;
-    let mut thr = mean;
-    let mut left = 0.0f32;
-    for k in 1..n {
-        left += sorted[k - 1];
-        let (n0, n1) = (k as f32, (n - k) as f32);
-        let (m0, m1) = (left / n0, (total - left) / n1);
-        let between = n0 * n1 * (m0 - m1) * (m0 - m1);
-        if between > best && sorted[k] > sorted[k - 1] {
-            best = between;
-            thr = 0.5 * (sorted[k - 1] + sorted[k]);
-        }
-    }
-    Some(thr)
 }
 
 #[cfg(test)]

@@ -480,7 +480,7 @@ impl Detector {
 }
 
 /// The decode stage's settings from the detector's.
-fn decode_params(p: &DetectorParams) -> DecodeParams {
+pub fn decode_params(p: &DetectorParams) -> DecodeParams {
     DecodeParams {
         border_bits: p.marker_border_bits,
         samples_per_cell: p.perspective_remove_pixel_per_cell,
@@ -491,6 +491,8 @@ fn decode_params(p: &DetectorParams) -> DecodeParams {
         detect_inverted: p.detect_inverted_marker,
         min_confidence: p.min_confidence as f32,
         local_levels_min_clearance: p.local_levels_min_clearance as f32,
+        sharpening: p.decode_sharpening as f32,
+        sharpen_max_cell_px: p.sharpen_max_cell_px as f32,
     }
 }
 

@@ -130,6 +130,21 @@ pub struct DetectorParams {
     /// Candidates whose cells separate less cleanly than this are rejected (the confidence
     /// of `Marker::confidence`, 0..=1; 0 keeps everything that decodes).
     pub min_confidence: f64,
+    /// Small candidates (cells at most `sharpen_max_cell_px` wide) whose cells decode to no
+    /// code are read a second time with the cell means sharpened by this weight (AprilTag 3's
+    /// `decode_sharpening`, same default 0.25): blur greys a 1.5–2.5 px cell towards its
+    /// neighbours, and most small markers lost were lost there (their quads were found; the
+    /// border test or the code failed even at the true corners: `examples/loss_stages.rs`).
+    /// 0 turns the second reading off. Measured (`markerloc detect`, 0 against 0.25): the
+    /// standard sets 0.972 (< 30 px 0.908) → 0.988 (0.961) at 640x480 and 0.940 (0.774) →
+    /// 0.960 (0.849) at 1280x720, `scripts/bench_peers.py`'s tag36h11 640x480 set 0.867
+    /// (< 20 px 0.38) → 0.922 (0.62), 0 wrong ids, for 3–5 % more CPU; 0.5 the same within a
+    /// marker. Marker-free clutter (68 images × 6 dictionaries): one more detection, in
+    /// DICT_4X4_1000 (1000 codes of 16 bits: the densest dictionary).
+    pub decode_sharpening: f64,
+    /// Largest cell (px) given the sharpened second reading: 4 finds what 8 finds; 2 loses
+    /// most of the gain (tag36h11 640x480 0.883, the 640x480 standard set 0.972).
+    pub sharpen_max_cell_px: f64,
     /// Corner refinement method (on by default).
     pub corner_refinement: CornerRefinement,
     /// Gamma the image was stored with, for reading edges in light (see `refine`): 1 reads the
@@ -173,6 +188,8 @@ impl Default for DetectorParams {
             error_correction_rate: 0.5,
             local_levels_min_clearance: 0.15,
             min_confidence: 0.0,
+            decode_sharpening: 0.25,
+            sharpen_max_cell_px: 4.0,
             corner_refinement: CornerRefinement::Lines,
             edge_gamma: 1.0,
             detect_inverted_marker: false,
@@ -306,6 +323,8 @@ impl DetectorParams {
             1.0,
         )?;
         finite("min_confidence", self.min_confidence, 0.0, 1.0)?;
+        finite("decode_sharpening", self.decode_sharpening, 0.0, 4.0)?;
+        finite("sharpen_max_cell_px", self.sharpen_max_cell_px, 0.0, 1024.0)?;
         finite("edge_gamma", self.edge_gamma, 1.0, 3.0)?;
         if self.threads == 0 || self.threads > 256 {
             crate::fail!("threads must be 1..=256 (got {})", self.threads);
