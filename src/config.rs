@@ -186,6 +186,8 @@ pub struct DetectorSection {
     pub corner_refinement: Option<String>,
     /// Gamma the camera stores images with (1 = linear, 2.2 = sRGB-like), for corner refinement.
     pub edge_gamma: Option<f64>,
+    /// Undo the edge bias measured on each marker's own cells (default true).
+    pub edge_ruler: Option<bool>,
 }
 
 /// `[tracking]`: video mode of `run` (`crate::detect::track`).
@@ -529,6 +531,9 @@ impl Config {
         }
         if let Some(v) = d.edge_gamma {
             p.edge_gamma = v;
+        }
+        if let Some(v) = d.edge_ruler {
+            p.edge_ruler = v;
         }
         if let Some(v) = &d.corner_refinement {
             p.corner_refinement = match v.as_str() {

@@ -54,6 +54,10 @@ pub struct DetectorArgs {
     /// whose blurred edges otherwise put the corners inside the marker (distances too long).
     #[arg(long, value_name = "GAMMA")]
     pub edge_gamma: Option<f64>,
+    /// Keep the corners where the edges were located: do not undo the edge bias measured on
+    /// each marker's own cells (blur + gamma or ink spread; on by default).
+    #[arg(long)]
+    pub no_edge_ruler: bool,
 }
 
 /// Build a detector from the arguments, resolving every dictionary.
@@ -90,6 +94,9 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
     }
     if let Some(g) = a.edge_gamma {
         p.edge_gamma = g;
+    }
+    if a.no_edge_ruler {
+        p.edge_ruler = false;
     }
     if a.no_refine {
         p.corner_refinement = markerloc::detect::CornerRefinement::None;

@@ -277,6 +277,7 @@ fn marker_pose(args: &Args) -> anyhow::Result<MarkerView> {
         thresh_constant: None,
         no_refine: false,
         edge_gamma: None,
+        no_edge_ruler: false,
     };
     let he = read_handeye(&he_path)?;
     let b_from_e = robot_pose_at(args, image)?;

@@ -104,6 +104,8 @@ pub struct Detector {
     decoded: Vec<Option<Decoded>>,
     found: Vec<Found>,
     markers: Vec<Marker>,
+    /// The edge ruler's reading of each marker of `markers` (same order).
+    biases: Vec<Bias>,
     timings: StageTimings,
     pool: Option<rayon::ThreadPool>,
 }
@@ -144,6 +146,7 @@ impl Detector {
             decoded: Vec::new(),
             found: Vec::new(),
             markers: Vec::new(),
+            biases: Vec::new(),
             timings: StageTimings::default(),
             pool,
         })
@@ -373,11 +376,13 @@ impl Detector {
         let border = p.marker_border_bits;
         let refine = p.corner_refinement;
         let gamma = p.edge_gamma as f32;
+        let ruler = p.edge_ruler;
         let (dicts, pyr) = (&self.dicts, &self.pyramid);
         let marker_of = |f: &Found| {
             let r = f.dec.rotation as usize % 4;
             let c = &f.cand.corners;
             let mut corners: [[f32; 2]; 4] = std::array::from_fn(|i| c[(i + 4 - r) % 4]);
+            let mut bias = Bias::default();
             if refine == CornerRefinement::Lines {
                 let cells = dicts[f.dec.dict].marker_size + 2 * border;
                 let mut start = decode::expand_half_pixel(&corners);
@@ -391,34 +396,86 @@ impl Detector {
                     }
                 }
                 corners = refine::refine_corners(img, &start, cells, !f.dec.inverted, gamma);
+                bias.refined = ruler;
+                bias.outward = if f.dec.inverted { -1.0 } else { 1.0 };
+                if ruler {
+                    bias.measured =
+                        refine::edge_bias(img, &corners, cells, !f.dec.inverted, gamma);
+                }
             }
-            Marker {
-                id: f.dec.id,
-                dict: f.dec.dict,
-                corners,
-                hamming: f.dec.hamming,
-                confidence: f.dec.confidence,
-            }
+            (
+                Marker {
+                    id: f.dec.id,
+                    dict: f.dec.dict,
+                    corners,
+                    hamming: f.dec.hamming,
+                    confidence: f.dec.confidence,
+                },
+                bias,
+            )
         };
+        self.biases.clear();
         // Markers are refined independently: in parallel when asked (in the same order).
         match &self.pool {
             Some(pool) if self.found.iter().filter(|f| f.keep).nth(1).is_some() => {
                 use rayon::prelude::*;
                 let found = &self.found;
-                let markers = &mut self.markers;
-                pool.install(|| {
-                    markers.par_extend(found.par_iter().filter(|f| f.keep).map(marker_of))
-                });
+                let both: Vec<(Marker, Bias)> =
+                    pool.install(|| found.par_iter().filter(|f| f.keep).map(marker_of).collect());
+                for (m, b) in both {
+                    self.markers.push(m);
+                    self.biases.push(b);
+                }
             }
             _ => {
                 for f in self.found.iter().filter(|f| f.keep) {
-                    self.markers.push(marker_of(f));
+                    let (m, b) = marker_of(f);
+                    self.markers.push(m);
+                    self.biases.push(b);
                 }
             }
+        }
+        if ruler {
+            correct_edge_bias(&mut self.markers, &self.biases);
         }
         t.refine = t0.elapsed();
         self.timings = t;
         &self.markers
+    }
+}
+
+/// What the edge ruler ([`refine::edge_bias`]) read on one marker.
+#[derive(Clone, Copy, Debug, Default)]
+struct Bias {
+    /// The corners were refined (and the ruler is on): they may be corrected.
+    refined: bool,
+    /// +1 when the dark side of the outer edge is inside (moving the sides outwards undoes the
+    /// bias), −1 for inverted markers.
+    outward: f32,
+    /// `(b, weight)` measured on this marker, if its cells were large enough.
+    measured: Option<(f32, f32)>,
+}
+
+/// Undo the edge bias: each marker's sides move by its own reading, or, for markers whose cells
+/// are too small to read, by the weighted mean of the readings of the frame's other markers
+/// (the bias follows the blur and the gamma, which are the camera's, not the marker's). A frame
+/// with no reading leaves its corners as refined.
+fn correct_edge_bias(markers: &mut [Marker], biases: &[Bias]) {
+    let (mut sw, mut swb) = (0f32, 0f32);
+    for b in biases {
+        if let Some((v, w)) = b.measured {
+            sw += w;
+            swb += w * v;
+        }
+    }
+    let frame = (sw > 0.0).then(|| swb / sw);
+    for (m, b) in markers.iter_mut().zip(biases) {
+        if !b.refined {
+            continue;
+        }
+        if let Some(v) = b.measured.map(|(v, _)| v).or(frame) {
+            m.corners = refine::move_sides(&m.corners, b.outward * v);
+        }
     }
 }
 

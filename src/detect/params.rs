@@ -117,6 +117,13 @@ pub struct DetectorParams {
     /// for cameras with an sRGB-like curve, whose blurred edges otherwise come out 0.4–1.4 px
     /// inside the marker (blur σ 0.5–2 px, `scripts/corner_bias.py`). Range 1..=3.
     pub edge_gamma: f64,
+    /// Undo the edge bias measured on each marker's own cells (`refine::edge_bias`, on by
+    /// default): blur followed by gamma encoding moves every edge towards its dark side, so
+    /// corners come out inside the marker unless the gamma is known; the interior cell
+    /// transitions of the (regular) grid tell by how much, without knowing the gamma. With
+    /// `edge_gamma` given the edges are read in light and the ruler then measures (and removes)
+    /// only what is left.
+    pub edge_ruler: bool,
     /// Also accept markers with a white border on a dark background.
     pub detect_inverted_marker: bool,
     /// Worker threads for one frame (1 = run on the caller's thread, allocation-free; more:
@@ -151,6 +158,7 @@ impl Default for DetectorParams {
             min_confidence: 0.0,
             corner_refinement: CornerRefinement::Lines,
             edge_gamma: 1.0,
+            edge_ruler: true,
             detect_inverted_marker: false,
             threads: 1,
         }

@@ -114,6 +114,268 @@ pub fn refine_corners(
     c
 }
 
+/// Largest grid (cells per side, border included) the edge ruler reads.
+const RULER_GRID: usize = crate::detect::decode::MAX_GRID;
+/// Largest number of interior transitions the ruler measures: every cell boundary of every
+/// row and column.
+const RULER_MAX: usize = 2 * RULER_GRID * (RULER_GRID - 1);
+/// The ruler reads markers whose cells are at least this many pixels (smaller ones take the
+/// image's estimate; see [`edge_bias`]).
+pub const RULER_MIN_CELL_PX: f32 = 4.0;
+
+/// The marker as its own ruler: how far (px) its edges, as `refine_corners` locates them, sit
+/// towards their dark side, measured from the transitions between cells inside the marker.
+///
+/// Why: blur in light followed by gamma encoding (or ink spread) moves every black↔white edge
+/// located by a half-way crossing by about the same distance b towards its dark side, whatever
+/// the gamma; the corners from `refine_corners` are then b inside the marker (outside for
+/// inverted markers). The true cell grid is regular, so the interior edges tell b: with the
+/// grid of the biased corners (shrunk by b on each side), a transition between cells j−1 and j
+/// of a row of k cells is found b·a from its grid line towards its dark side, where
+/// a = 2·n/k and n is the number of cells from the transition to the outer edge on the side
+/// of the cell whose colour is not the border's (derivation: grid line X0 + b + j(kc − 2b)/k,
+/// transition X0 + jc ± b). Each transition is measured exactly as the outer edges are (same
+/// profile length, same light table, half-way crossing), so the same b applies to both.
+///
+/// Returns `(b, weight)`: the weighted median of the per-transition estimates (weights a²,
+/// robust to a few bad transitions), and Σa² (how much it is worth), or `None` when the cells
+/// are too small (< [`RULER_MIN_CELL_PX`]: no plateau, the interior edges move differently from
+/// the outer ones), the cells cannot be told apart, or fewer than 4 transitions were measured.
+pub fn edge_bias(
+    img: ImageView<'_>,
+    corners: &[[f32; 2]; 4],
+    cells: usize,
+    dark_inside: bool,
+    gamma: f32,
+) -> Option<(f32, f32)> {
+    let k = cells;
+    if !(3..=RULER_GRID).contains(&k) {
+        return None;
+    }
+    let side = (0..4)
+        .map(|i| dist(corners[i], corners[(i + 1) % 4]))
+        .fold(f32::INFINITY, f32::min);
+    let cell = side / k as f32;
+    if !cell.is_finite() || cell < RULER_MIN_CELL_PX {
+        return None;
+    }
+    let h = crate::detect::decode::SquareToQuad::new(corners)?;
+    let (w, ht) = (img.width(), img.height());
+    if !h.corners_inside(w, ht) {
+        return None;
+    }
+    let lut = &light_tables()[table_index(gamma)];
+    let identity = &light_tables()[0];
+    let kf = k as f32;
+    // Cell colours from a 3×3 sample of each cell's middle half (stored values).
+    let mut val = [0f32; RULER_GRID * RULER_GRID];
+    for r in 0..k {
+        for c in 0..k {
+            let mut s = 0.0;
+            for dy in [-0.25f32, 0.0, 0.25] {
+                for dx in [-0.25f32, 0.0, 0.25] {
+                    let [x, y] = h.map((c as f32 + 0.5 + dx) / kf, (r as f32 + 0.5 + dy) / kf);
+                    s += Tap::at(&img, x, y).read(identity);
+                }
+            }
+            val[r * k + c] = s / 9.0;
+        }
+    }
+    let vals = &val[..k * k];
+    let (mn, mx) = vals
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    if mx - mn < 16.0 {
+        return None;
+    }
+    // Two-means threshold, then cells within a quarter of the contrast of it are doubtful.
+    let mut thr = 0.5 * (mn + mx);
+    let (mut lo, mut hi) = (mn, mx);
+    for _ in 0..3 {
+        let (mut sl, mut nl, mut sh, mut nh) = (0f32, 0f32, 0f32, 0f32);
+        for &v in vals {
+            if v > thr {
+                sh += v;
+                nh += 1.0;
+            } else {
+                sl += v;
+                nl += 1.0;
+            }
+        }
+        if nl == 0.0 || nh == 0.0 {
+            return None;
+        }
+        (lo, hi) = (sl / nl, sh / nh);
+        thr = 0.5 * (lo + hi);
+    }
+    let margin = 0.25 * (hi - lo);
+    // Colour of each cell: Some(true) = light.
+    let light = |r: usize, c: usize| -> Option<bool> {
+        let v = vals[r * k + c];
+        if (v - thr).abs() < margin {
+            None
+        } else {
+            Some(v > thr)
+        }
+    };
+    let border_light = !dark_inside;
+    // The profiles of the two refinement rounds (see `Side::gather` and `refine_corners`).
+    let wide = (0.45 * cell).clamp(1.0, 3.0);
+    let narrow = wide.min(1.5);
+    let self_consistent = table_index(gamma) > 0;
+    let mut est = [(0f32, 0f32); RULER_MAX];
+    let mut n = 0usize;
+    let mut prof = [0f32; 2 * MAX_STEPS + 1];
+    let mut wsum = 0f32;
+    for dir in 0..2 {
+        for row in 0..k {
+            for j in 1..k {
+                // Cells (row, j−1) and (row, j) along u (dir 0) or v (dir 1).
+                let (ca, cb) = if dir == 0 {
+                    (light(row, j - 1), light(row, j))
+                } else {
+                    (light(j - 1, row), light(j, row))
+                };
+                let (Some(la), Some(lb)) = (ca, cb) else {
+                    continue;
+                };
+                if la == lb {
+                    continue;
+                }
+                // n: cells from the transition to the outer edge on the side of the cell whose
+                // colour is not the border's.
+                let ncells = if la != border_light { j } else { k - j };
+                let a = 2.0 * ncells as f32 / kf;
+                // The grid point and the unit direction of increasing u (or v) there.
+                let t = row as f32 + 0.5;
+                let (p, q) = if dir == 0 {
+                    (
+                        h.map(j as f32 / kf, t / kf),
+                        h.map((j as f32 + 0.5) / kf, t / kf),
+                    )
+                } else {
+                    (
+                        h.map(t / kf, j as f32 / kf),
+                        h.map(t / kf, (j as f32 + 0.5) / kf),
+                    )
+                };
+                let l = dist(p, q);
+                if !(l > 1e-3) {
+                    continue;
+                }
+                // Profile from the dark cell to the light one.
+                let sgn = if la { -1.0 } else { 1.0 };
+                let d = [sgn * (q[0] - p[0]) / l, sgn * (q[1] - p[1]) / l];
+                // Located as `refine_corners` locates the outer edges: a wide profile, then a
+                // narrow one centred on the first crossing (with blur wider than the profile
+                // the half-way level depends on where the profile is centred, so the interior
+                // edges must be found the same way for the same b to apply).
+                let Some(x1) = edge_offset(&img, lut, p, d, wide, self_consistent, &mut prof)
+                else {
+                    continue;
+                };
+                let p1 = [p[0] + d[0] * x1, p[1] + d[1] * x1];
+                let Some(x2) = edge_offset(&img, lut, p1, d, narrow, false, &mut prof) else {
+                    continue;
+                };
+                let x = x1 + x2;
+                // Displacement towards the dark side.
+                let toward_dark = -x;
+                if n < RULER_MAX {
+                    est[n] = (toward_dark / a, a * a);
+                    wsum += a * a;
+                    n += 1;
+                }
+            }
+        }
+    }
+    if n < 4 || wsum <= 0.0 {
+        return None;
+    }
+    let est = &mut est[..n];
+    est.sort_unstable_by(|x, y| x.0.total_cmp(&y.0));
+    let mut acc = 0.0;
+    let mut b = est[n - 1].0;
+    for &(e, wt) in est.iter() {
+        acc += wt;
+        if acc >= 0.5 * wsum {
+            b = e;
+            break;
+        }
+    }
+    if !b.is_finite() {
+        return None;
+    }
+    let lim = (0.25 * cell).min(2.0);
+    Some((b.clamp(-lim, lim), wsum))
+}
+
+/// Where the edge crossed by the profile from `p` along the unit direction `d` (dark to light)
+/// lies, in px along `d`, found as `Side::fit` finds an outer edge (half-width `range`, samples
+/// a quarter pixel apart, the half-way crossing); `None` without 8 grey levels of contrast.
+fn edge_offset(
+    img: &ImageView<'_>,
+    lut: &[f32; 256],
+    p: [f32; 2],
+    d: [f32; 2],
+    range: f32,
+    self_consistent: bool,
+    prof: &mut [f32; 2 * MAX_STEPS + 1],
+) -> Option<f32> {
+    let identity = &light_tables()[0];
+    let steps = ((range / 0.25).round() as usize).clamp(4, MAX_STEPS);
+    let ds = range / steps as f32;
+    let np = 2 * steps + 1;
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for (i, o) in prof[..np].iter_mut().enumerate() {
+        let s = (i as f32 - steps as f32) * ds;
+        let tap = Tap::at(img, p[0] + d[0] * s, p[1] + d[1] * s);
+        let v = tap.read(identity);
+        lo = lo.min(v);
+        hi = hi.max(v);
+        *o = tap.read(lut);
+    }
+    if hi - lo < 8.0 {
+        return None;
+    }
+    let x = crossing(&prof[..np], steps, self_consistent)?;
+    Some((x - steps as f32) * ds)
+}
+
+/// `corners` with each side moved `d` px outwards (inwards for negative `d`) and re-intersected:
+/// the ruler's correction. Keeps `corners` if a pair of sides is (nearly) parallel.
+pub fn move_sides(corners: &[[f32; 2]; 4], d: f32) -> [[f32; 2]; 4] {
+    if d == 0.0 || !d.is_finite() {
+        return *corners;
+    }
+    let center = centroid(corners);
+    let lines: [Option<Line>; 4] = std::array::from_fn(|i| {
+        let (a, b) = (corners[i], corners[(i + 1) % 4]);
+        let len = dist(a, b);
+        if !(len > 1e-3) {
+            return None;
+        }
+        let dir = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+        let mut nrm = [dir[1], -dir[0]];
+        let mid = [(a[0] + b[0]) * 0.5, (a[1] + b[1]) * 0.5];
+        if (mid[0] - center[0]) * nrm[0] + (mid[1] - center[1]) * nrm[1] < 0.0 {
+            nrm = [-nrm[0], -nrm[1]];
+        }
+        Some(([a[0] + nrm[0] * d, a[1] + nrm[1] * d], dir))
+    });
+    let mut out = *corners;
+    for i in 0..4 {
+        match (lines[(i + 3) % 4], lines[i]) {
+            (Some(a), Some(b)) => match intersect(a, b) {
+                Some(p) => out[i] = p,
+                None => return *corners,
+            },
+            _ => return *corners,
+        }
+    }
+    out
+}
+
 /// A line as a point and a unit direction.
 type Line = ([f32; 2], [f32; 2]);
 
