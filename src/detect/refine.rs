@@ -116,31 +116,34 @@ pub fn refine_corners(
 
 /// Largest grid (cells per side, border included) the edge ruler reads.
 const RULER_GRID: usize = crate::detect::decode::MAX_GRID;
-/// Largest number of interior transitions the ruler measures: every cell boundary of every
-/// row and column.
-const RULER_MAX: usize = 2 * RULER_GRID * (RULER_GRID - 1);
+/// Largest number of transitions the ruler measures: every cell boundary (and the outer edges)
+/// of every row and column.
+const RULER_MAX: usize = 2 * RULER_GRID * (RULER_GRID + 1);
 /// The ruler reads markers whose cells are at least this many pixels (smaller ones take the
 /// image's estimate; see [`edge_bias`]).
 pub const RULER_MIN_CELL_PX: f32 = 4.0;
 
-/// The marker as its own ruler: how far (px) its edges, as `refine_corners` locates them, sit
-/// towards their dark side, measured from the transitions between cells inside the marker.
+/// The marker as its own ruler: how far (px) the outer edges located by `refine_corners` sit
+/// towards their dark side, measured from the transitions between the cells of the marker.
 ///
 /// Why: blur in light followed by gamma encoding (or ink spread) moves every black↔white edge
-/// located by a half-way crossing by about the same distance b towards its dark side, whatever
-/// the gamma; the corners from `refine_corners` are then b inside the marker (outside for
-/// inverted markers). The true cell grid is regular, so the interior edges tell b: with the
-/// grid of the biased corners (shrunk by b on each side), a transition between cells j−1 and j
-/// of a row of k cells is found b·a from its grid line towards its dark side, where
-/// a = 2·n/k and n is the number of cells from the transition to the outer edge on the side
-/// of the cell whose colour is not the border's (derivation: grid line X0 + b + j(kc − 2b)/k,
-/// transition X0 + jc ± b). Each transition is measured exactly as the outer edges are (same
-/// profile length, same light table, half-way crossing), so the same b applies to both.
+/// located by a half-way crossing by about the same distance towards its dark side, whatever
+/// the gamma; the corners from `refine_corners` are then inside the marker (outside for
+/// inverted markers). The true cell grid is regular, so the interior edges tell by how much.
+/// Every transition (the outer edges at the middle rows, and each boundary between cells of
+/// different colour, along rows and columns) is located here by one start-independent rule
+/// ([`fixed_crossing`]), which puts it b towards its dark side. Relative to the grid of the
+/// refined corners (whose outer edges are e towards their dark side, shrinking or growing the
+/// grid), a transition at grid line j of k is then found t = b − e·g towards its dark side, with
+/// g = π·s·(1 − 2j/k) (s = +1 when the dark cell is on the side of increasing j, π = +1 for a
+/// dark border, −1 for an inverted marker): g = 1 on the outer edges, −(1 − 2/k) on the inner
+/// edge of the border. Two unknowns, a robust linear fit (one round of rejection); e is what
+/// the refined sides must move back. Fitting b separately is what makes this exact: how far
+/// the refinement's own rounds converge (blur wider than its profiles) does not matter.
 ///
-/// Returns `(b, weight)`: the weighted median of the per-transition estimates (weights a²,
-/// robust to a few bad transitions), and Σa² (how much it is worth), or `None` when the cells
-/// are too small (< [`RULER_MIN_CELL_PX`]: no plateau, the interior edges move differently from
-/// the outer ones), the cells cannot be told apart, or fewer than 4 transitions were measured.
+/// Returns `(e, weight)`, the weight being Σ(g − ḡ)² (the fit's information on e), or `None`
+/// when the cells are too small (< [`RULER_MIN_CELL_PX`]: no plateau, the interior edges move
+/// differently from the outer ones), the cells cannot be told apart, or the fit is weak.
 pub fn edge_bias(
     img: ImageView<'_>,
     corners: &[[f32; 2]; 4],
@@ -188,7 +191,7 @@ pub fn edge_bias(
     if mx - mn < 16.0 {
         return None;
     }
-    // Two-means threshold, then cells within a quarter of the contrast of it are doubtful.
+    // Two-means threshold; cells within a quarter of the contrast of it are doubtful.
     let mut thr = 0.5 * (mn + mx);
     let (mut lo, mut hi) = (mn, mx);
     for _ in 0..3 {
@@ -209,32 +212,39 @@ pub fn edge_bias(
         thr = 0.5 * (lo + hi);
     }
     let margin = 0.25 * (hi - lo);
-    // Colour of each cell: Some(true) = light.
-    let light = |r: usize, c: usize| -> Option<bool> {
-        let v = vals[r * k + c];
+    let border_light = !dark_inside;
+    // Colour of each cell, Some(true) = light; outside the grid is the quiet zone, whose colour
+    // is not the border's.
+    let light = |r: isize, c: isize| -> Option<bool> {
+        if r < 0 || c < 0 || r >= k as isize || c >= k as isize {
+            return Some(!border_light);
+        }
+        let v = vals[r as usize * k + c as usize];
         if (v - thr).abs() < margin {
             None
         } else {
             Some(v > thr)
         }
     };
-    let border_light = !dark_inside;
-    // The profiles of the two refinement rounds (see `Side::gather` and `refine_corners`).
-    let wide = (0.45 * cell).clamp(1.0, 3.0);
-    let narrow = wide.min(1.5);
-    let self_consistent = table_index(gamma) > 0;
-    let mut est = [(0f32, 0f32); RULER_MAX];
+    let pi = if dark_inside { 1.0 } else { -1.0 };
+    let mut obs = [(0f32, 0f32); RULER_MAX];
     let mut n = 0usize;
-    let mut prof = [0f32; 2 * MAX_STEPS + 1];
-    let mut wsum = 0f32;
+    let mut prof = [0f32; RULER_PROF];
+    let search = (0.5 * cell).min(RULER_SEARCH);
     for dir in 0..2 {
         for row in 0..k {
-            for j in 1..k {
-                // Cells (row, j−1) and (row, j) along u (dir 0) or v (dir 1).
+            for j in 0..=k {
+                // The outer edges only at the middle rows (a cell from the corners, where the
+                // other side's edge bends the profile).
+                let outer = j == 0 || j == k;
+                if outer && (row == 0 || row + 1 == k) {
+                    continue;
+                }
+                let (ri, ji) = (row as isize, j as isize);
                 let (ca, cb) = if dir == 0 {
-                    (light(row, j - 1), light(row, j))
+                    (light(ri, ji - 1), light(ri, ji))
                 } else {
-                    (light(j - 1, row), light(j, row))
+                    (light(ji - 1, ri), light(ji, ri))
                 };
                 let (Some(la), Some(lb)) = (ca, cb) else {
                     continue;
@@ -242,93 +252,115 @@ pub fn edge_bias(
                 if la == lb {
                     continue;
                 }
-                // n: cells from the transition to the outer edge on the side of the cell whose
-                // colour is not the border's.
-                let ncells = if la != border_light { j } else { k - j };
-                let a = 2.0 * ncells as f32 / kf;
-                // The grid point and the unit direction of increasing u (or v) there.
-                let t = row as f32 + 0.5;
+                // The grid point and the direction of increasing j there.
+                let t = (row as f32 + 0.5) / kf;
+                let (u0, u1) = (j as f32 / kf, (j as f32 + 0.5) / kf);
                 let (p, q) = if dir == 0 {
-                    (
-                        h.map(j as f32 / kf, t / kf),
-                        h.map((j as f32 + 0.5) / kf, t / kf),
-                    )
+                    (h.map(u0, t), h.map(u1, t))
                 } else {
-                    (
-                        h.map(t / kf, j as f32 / kf),
-                        h.map(t / kf, (j as f32 + 0.5) / kf),
-                    )
+                    (h.map(t, u0), h.map(t, u1))
                 };
                 let l = dist(p, q);
                 if !(l > 1e-3) {
                     continue;
                 }
-                // Profile from the dark cell to the light one.
-                let sgn = if la { -1.0 } else { 1.0 };
-                let d = [sgn * (q[0] - p[0]) / l, sgn * (q[1] - p[1]) / l];
-                // Located as `refine_corners` locates the outer edges: a wide profile, then a
-                // narrow one centred on the first crossing (with blur wider than the profile
-                // the half-way level depends on where the profile is centred, so the interior
-                // edges must be found the same way for the same b to apply).
-                let Some(x1) = edge_offset(&img, lut, p, d, wide, self_consistent, &mut prof)
-                else {
+                // s = +1 when the dark cell is on the side of increasing j; the profile runs
+                // from the dark cell to the light one.
+                let s = if la { 1.0 } else { -1.0 };
+                let d = [-s * (q[0] - p[0]) / l, -s * (q[1] - p[1]) / l];
+                let Some(x) = fixed_crossing(&img, lut, p, d, search, &mut prof) else {
                     continue;
                 };
-                let p1 = [p[0] + d[0] * x1, p[1] + d[1] * x1];
-                let Some(x2) = edge_offset(&img, lut, p1, d, narrow, false, &mut prof) else {
-                    continue;
-                };
-                let x = x1 + x2;
-                // Displacement towards the dark side.
-                let toward_dark = -x;
+                let g = pi * s * (1.0 - 2.0 * j as f32 / kf);
                 if n < RULER_MAX {
-                    est[n] = (toward_dark / a, a * a);
-                    wsum += a * a;
+                    // Displacement towards the dark side: against the profile's direction.
+                    obs[n] = (g, -x);
                     n += 1;
                 }
             }
         }
     }
-    if n < 4 || wsum <= 0.0 {
-        return None;
+    let obs = &obs[..n];
+    let (mut b, mut e, mut wt) = fit_ruler(obs, None)?;
+    // One round of rejection: a transition more than 3 robust deviations (at least 0.15 px) off.
+    let mut dev = [0f32; RULER_MAX];
+    for (o, r) in obs.iter().zip(dev.iter_mut()) {
+        *r = (o.1 - (b - e * o.0)).abs();
     }
-    let est = &mut est[..n];
-    est.sort_unstable_by(|x, y| x.0.total_cmp(&y.0));
-    let mut acc = 0.0;
-    let mut b = est[n - 1].0;
-    for &(e, wt) in est.iter() {
-        acc += wt;
-        if acc >= 0.5 * wsum {
-            b = e;
-            break;
-        }
+    let dev = &mut dev[..n];
+    dev.sort_unstable_by(f32::total_cmp);
+    let cut = (3.0 * 1.4826 * dev[n / 2]).max(0.15);
+    if let Some(f) = fit_ruler(obs, Some((b, e, cut))) {
+        (b, e, wt) = f;
     }
-    if !b.is_finite() {
-        return None;
-    }
+    let _ = b;
     let lim = (0.25 * cell).min(2.0);
-    Some((b.clamp(-lim, lim), wsum))
+    e.is_finite().then(|| (e.clamp(-lim, lim), wt))
 }
 
-/// Where the edge crossed by the profile from `p` along the unit direction `d` (dark to light)
-/// lies, in px along `d`, found as `Side::fit` finds an outer edge (half-width `range`, samples
-/// a quarter pixel apart, the half-way crossing); `None` without 8 grey levels of contrast.
-fn edge_offset(
+/// Least squares t = b − e·g over `obs` = (g, t) (only those within `keep.2` of the line
+/// `keep` gives, when given): `(b, e, Σ(g − ḡ)²)`, or `None` with fewer than 6 observations
+/// or too little spread in g to tell e from b.
+fn fit_ruler(obs: &[(f32, f32)], keep: Option<(f32, f32, f32)>) -> Option<(f32, f32, f32)> {
+    let (mut n, mut sg, mut st, mut sgg, mut sgt) = (0f64, 0f64, 0f64, 0f64, 0f64);
+    for &(g, t) in obs {
+        if let Some((b, e, cut)) = keep {
+            if (t - (b - e * g)).abs() > cut {
+                continue;
+            }
+        }
+        let (g, t) = (g as f64, t as f64);
+        n += 1.0;
+        sg += g;
+        st += t;
+        sgg += g * g;
+        sgt += g * t;
+    }
+    if n < 6.0 {
+        return None;
+    }
+    let var = sgg - sg * sg / n;
+    if var < 1.0 {
+        return None;
+    }
+    // t = b + c·g with c = −e.
+    let c = (sgt - sg * st / n) / var;
+    let b = (st - c * sg) / n;
+    (b.is_finite() && c.is_finite()).then_some((b as f32, -c as f32, var as f32))
+}
+
+/// Reach of [`fixed_crossing`] (px): where the edge is compared with the mean of the profile.
+const RULER_REACH: f32 = 1.5;
+/// How far from its start [`fixed_crossing`] looks for the edge at most (px; half a cell on
+/// smaller cells): the inner edge of the border is found up to b + 0.9·e from its grid line,
+/// about 2.4 px at blur σ 2 px, γ 2.2.
+const RULER_SEARCH: f32 = 2.5;
+/// Samples of the longest [`fixed_crossing`] profile (a quarter pixel apart).
+const RULER_PROF: usize = 2 * ((RULER_REACH + RULER_SEARCH) as usize * 4) + 1;
+
+/// The edge crossed by the profile from `p` along the unit direction `d` (dark to light), in px
+/// along `d`: the point x with v(x) = (v(x − R) + v(x + R)) / 2, R = [`RULER_REACH`], the one
+/// closest to `p` within `search` px, where v(x + R) − v(x − R) is at least half the profile's
+/// contrast (on a plateau the same equation holds up to the noise). That is where a half-way crossing between the ends
+/// of a profile of half-width R centred on the edge lands (the refinement's narrow round,
+/// converged), and unlike one pass of that crossing it does not depend on where the profile
+/// starts. `None` without 8 grey levels of contrast or without a root.
+fn fixed_crossing(
     img: &ImageView<'_>,
     lut: &[f32; 256],
     p: [f32; 2],
     d: [f32; 2],
-    range: f32,
-    self_consistent: bool,
-    prof: &mut [f32; 2 * MAX_STEPS + 1],
+    search: f32,
+    prof: &mut [f32; RULER_PROF],
 ) -> Option<f32> {
     let identity = &light_tables()[0];
-    let steps = ((range / 0.25).round() as usize).clamp(4, MAX_STEPS);
-    let ds = range / steps as f32;
+    const DS: f32 = 0.25;
+    let reach = (RULER_REACH / DS).round() as usize;
+    let steps = (((RULER_REACH + search.max(0.0)) / DS).round() as usize).min(RULER_PROF / 2);
     let np = 2 * steps + 1;
     let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
     for (i, o) in prof[..np].iter_mut().enumerate() {
-        let s = (i as f32 - steps as f32) * ds;
+        let s = (i as f32 - steps as f32) * DS;
         let tap = Tap::at(img, p[0] + d[0] * s, p[1] + d[1] * s);
         let v = tap.read(identity);
         lo = lo.min(v);
@@ -338,8 +370,22 @@ fn edge_offset(
     if hi - lo < 8.0 {
         return None;
     }
-    let x = crossing(&prof[..np], steps, self_consistent)?;
-    Some((x - steps as f32) * ds)
+    let (plo, phi) = prof[..np]
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let steep = 0.5 * (phi - plo);
+    let f = |i: usize| prof[i] - 0.5 * (prof[i - reach] + prof[i + reach]);
+    let mut best: Option<f32> = None;
+    for i in reach..np - reach - 1 {
+        let (f0, f1) = (f(i), f(i + 1));
+        if f0 < 0.0 && f1 >= 0.0 && prof[i + reach] - prof[i - reach] >= steep {
+            let x = (i as f32 + f0 / (f0 - f1) - steps as f32) * DS;
+            if best.is_none_or(|b: f32| x.abs() < b.abs()) {
+                best = Some(x);
+            }
+        }
+    }
+    best
 }
 
 /// `corners` with each side moved `d` px outwards (inwards for negative `d`) and re-intersected:
