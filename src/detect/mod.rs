@@ -399,8 +399,7 @@ impl Detector {
                 bias.refined = ruler;
                 bias.outward = if f.dec.inverted { -1.0 } else { 1.0 };
                 if ruler {
-                    bias.measured =
-                        refine::edge_bias(img, &corners, cells, !f.dec.inverted, gamma);
+                    bias.measured = refine::edge_bias(img, &corners, cells, !f.dec.inverted, gamma);
                 }
             }
             (

@@ -9,10 +9,18 @@
 //! (0.65 σ for a blur of σ px at γ 2.2) and markers looked smaller, hence farther. So the
 //! profiles are read in light: every pixel goes through a table 255·(v/255)^γ before the
 //! bilinear interpolation. γ is a detector parameter (`edge_gamma`, default 1 = the stored
-//! values are light, right for linear images and the older renders). Estimating it per marker
+//! values are light, right for linear images and the older renders). Estimating γ per marker
 //! from the shape of its edges was tried and dropped: once the crossing is made self-consistent
 //! (see `crossing`) the remaining asymmetry is a few hundredths of a pixel, below the noise,
 //! and neither its squared nor its signed form told γ 1 from γ 2.2 reliably.
+//!
+//! What is estimated instead is the bias itself, not γ: the marker is its own ruler
+//! ([`edge_bias`], on by default, `edge_ruler`). Every black↔white transition of the marker moves
+//! by the same amount towards its dark side, and the true cell grid is regular, so the interior
+//! transitions measured against the grid of the refined corners tell how far the outer edges
+//! are off (blur + gamma, and ink spread too); the sides are then moved back
+//! ([`move_sides`]). With `edge_gamma` given, the edges are read in light and the ruler removes
+//! what is left (measured: both together are unbiased at blur σ 0.5–1.5, tests/detect_gamma.rs).
 //!
 //! Points near the corners are skipped, because there the other side's edge bends the profile;
 //! that is also why this beats a corner-window method like `cornerSubPix` on blurred images.
@@ -122,6 +130,8 @@ const RULER_MAX: usize = 2 * RULER_GRID * (RULER_GRID + 1);
 /// The ruler reads markers whose cells are at least this many pixels (smaller ones take the
 /// image's estimate; see [`edge_bias`]).
 pub const RULER_MIN_CELL_PX: f32 = 4.0;
+/// Smallest edge offset (px) the ruler undoes (see the end of [`edge_bias`]).
+const RULER_MIN_OFFSET: f32 = 0.15;
 
 /// The marker as its own ruler: how far (px) the outer edges located by `refine_corners` sit
 /// towards their dark side, measured from the transitions between the cells of the marker.
@@ -187,7 +197,9 @@ pub fn edge_bias(
     let vals = &val[..k * k];
     let (mn, mx) = vals
         .iter()
-        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
     if mx - mn < 16.0 {
         return None;
     }
@@ -293,7 +305,22 @@ pub fn edge_bias(
     if let Some(f) = fit_ruler(obs, Some((b, e, cut))) {
         (b, e, wt) = f;
     }
-    let _ = b;
+    // Only an offset the fit resolves, and one larger than the ruler's own error, is undone:
+    // |e| above twice its standard error and above RULER_MIN_OFFSET (on the sharp, resampled
+    // OpenCV reference markers of tests/detect_reference.rs the ruler read about 0.1 px where
+    // the refined corners were within 0.15 px of the truth, and undoing it failed that test).
+    let (mut ss, mut m) = (0f32, 0f32);
+    for o in obs {
+        let r = o.1 - (b - e * o.0);
+        if r.abs() <= cut {
+            ss += r * r;
+            m += 1.0;
+        }
+    }
+    let se = (ss / (m - 2.0).max(1.0)).sqrt() / wt.max(1e-6).sqrt();
+    if e.abs() < (2.0 * se).max(RULER_MIN_OFFSET) {
+        e = 0.0;
+    }
     let lim = (0.25 * cell).min(2.0);
     e.is_finite().then(|| (e.clamp(-lim, lim), wt))
 }
@@ -372,7 +399,9 @@ fn fixed_crossing(
     }
     let (plo, phi) = prof[..np]
         .iter()
-        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
     let steep = 0.5 * (phi - plo);
     let f = |i: usize| prof[i] - 0.5 * (prof[i - reach] + prof[i + reach]);
     let mut best: Option<f32> = None;
