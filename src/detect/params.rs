@@ -126,6 +126,9 @@ pub struct DetectorParams {
     /// 0 = off. Default 0.15 (`scripts/hard_light.py --count 40`: shadows 0.685 → 0.710,
     /// glare 0.855 → 0.880, no false detection; the standard sets 0.972 → 0.974 and 0.940,
     /// for under 1 % of the detection time).
+    /// A recording made before this existed has no such field and replays without it
+    /// (`#[serde(default)]` here: off), as it was made.
+    #[serde(default)]
     pub local_levels_min_clearance: f64,
     /// Candidates whose cells separate less cleanly than this are rejected (the confidence
     /// of `Marker::confidence`, 0..=1; 0 keeps everything that decodes).
@@ -141,6 +144,9 @@ pub struct DetectorParams {
     /// (< 20 px 0.38) → 0.922 (0.62), 0 wrong ids, for 3–5 % more CPU; 0.5 the same within a
     /// marker. Marker-free clutter (68 images × 6 dictionaries): one more detection, in
     /// DICT_4X4_1000 (1000 codes of 16 bits: the densest dictionary).
+    /// A recording made before this existed has no such field and replays without it
+    /// (`#[serde(default)]` here: off), as it was made.
+    #[serde(default)]
     pub decode_sharpening: f64,
     /// Largest cell (px) given the sharpened second reading: 4 finds what 8 finds; 2 loses
     /// most of the gain (tag36h11 640x480 0.883, the 640x480 standard set 0.972).
@@ -152,6 +158,16 @@ pub struct DetectorParams {
     /// for cameras with an sRGB-like curve, whose blurred edges otherwise come out 0.4–1.4 px
     /// inside the marker (blur σ 0.5–2 px, `scripts/corner_bias.py`). Range 1..=3.
     pub edge_gamma: f64,
+    /// Undo the edge bias measured on each marker's own cells (`refine::edge_bias`, on by
+    /// default): blur followed by gamma encoding moves every edge towards its dark side, so
+    /// corners come out inside the marker unless the gamma is known; the interior cell
+    /// transitions of the (regular) grid tell by how much, without knowing the gamma. With
+    /// `edge_gamma` given the edges are read in light and the ruler then measures (and removes)
+    /// only what is left.
+    /// A recording made before this existed has no such field and replays without it
+    /// (`#[serde(default)]` here: off), as it was made.
+    #[serde(default)]
+    pub edge_ruler: bool,
     /// Also accept markers with a white border on a dark background.
     pub detect_inverted_marker: bool,
     /// Worker threads for one frame (1 = run on the caller's thread, allocation-free; more:
@@ -192,6 +208,7 @@ impl Default for DetectorParams {
             sharpen_max_cell_px: 4.0,
             corner_refinement: CornerRefinement::Lines,
             edge_gamma: 1.0,
+            edge_ruler: true,
             detect_inverted_marker: false,
             threads: 1,
         }
@@ -386,5 +403,28 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(p.window_sizes().collect::<Vec<_>>(), vec![3, 13, 23]);
+    }
+
+    #[test]
+    fn a_setup_recorded_before_the_new_decode_and_ruler_stages_replays_without_them() {
+        let live = DetectorParams::default();
+        assert!(live.edge_ruler && live.decode_sharpening > 0.0);
+        assert!(live.local_levels_min_clearance > 0.0);
+        // An older recording's detector: every field it knew, none of the three.
+        let mut old = serde_json::to_value(&live).unwrap();
+        for k in [
+            "edge_ruler",
+            "decode_sharpening",
+            "local_levels_min_clearance",
+        ] {
+            old.as_object_mut().unwrap().remove(k);
+        }
+        let old: DetectorParams = serde_json::from_value(old).unwrap();
+        assert!(!old.edge_ruler);
+        assert_eq!(old.decode_sharpening, 0.0);
+        assert_eq!(old.local_levels_min_clearance, 0.0);
+        let back: DetectorParams =
+            serde_json::from_str(&serde_json::to_string(&live).unwrap()).unwrap();
+        assert_eq!(back, live);
     }
 }

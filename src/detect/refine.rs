@@ -9,10 +9,18 @@
 //! (0.65 σ for a blur of σ px at γ 2.2) and markers looked smaller, hence farther. So the
 //! profiles are read in light: every pixel goes through a table 255·(v/255)^γ before the
 //! bilinear interpolation. γ is a detector parameter (`edge_gamma`, default 1 = the stored
-//! values are light, right for linear images and the older renders). Estimating it per marker
+//! values are light, right for linear images and the older renders). Estimating γ per marker
 //! from the shape of its edges was tried and dropped: once the crossing is made self-consistent
 //! (see `crossing`) the remaining asymmetry is a few hundredths of a pixel, below the noise,
 //! and neither its squared nor its signed form told γ 1 from γ 2.2 reliably.
+//!
+//! What is estimated instead is the bias itself, not γ: the marker is its own ruler
+//! ([`edge_bias`], on by default, `edge_ruler`). Every black↔white transition of the marker moves
+//! by the same amount towards its dark side, and the true cell grid is regular, so the interior
+//! transitions measured against the grid of the refined corners tell how far the outer edges
+//! are off (blur + gamma, and ink spread too); the sides are then moved back
+//! ([`move_sides`]). With `edge_gamma` given, the edges are read in light and the ruler removes
+//! what is left (measured: both together are unbiased at blur σ 0.5–1.5, tests/detect_gamma.rs).
 //!
 //! Points near the corners are skipped, because there the other side's edge bends the profile;
 //! that is also why this beats a corner-window method like `cornerSubPix` on blurred images.
@@ -148,6 +156,335 @@ fn move_limit(cell: f32, side: f32, a: Line, b: Line) -> f32 {
     } else {
         near
     }
+}
+
+/// Largest grid (cells per side, border included) the edge ruler reads.
+const RULER_GRID: usize = crate::detect::decode::MAX_GRID;
+/// Largest number of transitions the ruler measures: every cell boundary (and the outer edges)
+/// of every row and column.
+const RULER_MAX: usize = 2 * RULER_GRID * (RULER_GRID + 1);
+/// The ruler reads markers whose cells are at least this many pixels (smaller ones take the
+/// image's estimate; see [`edge_bias`]).
+pub const RULER_MIN_CELL_PX: f32 = 4.0;
+/// Smallest edge offset (px) the ruler undoes (see the end of [`edge_bias`]).
+const RULER_MIN_OFFSET: f32 = 0.15;
+
+/// The marker as its own ruler: how far (px) the outer edges located by `refine_corners` sit
+/// towards their dark side, measured from the transitions between the cells of the marker.
+///
+/// Why: blur in light followed by gamma encoding (or ink spread) moves every black↔white edge
+/// located by a half-way crossing by about the same distance towards its dark side, whatever
+/// the gamma; the corners from `refine_corners` are then inside the marker (outside for
+/// inverted markers). The true cell grid is regular, so the interior edges tell by how much.
+/// Every transition (the outer edges at the middle rows, and each boundary between cells of
+/// different colour, along rows and columns) is located here by one start-independent rule
+/// ([`fixed_crossing`]), which puts it b towards its dark side. Relative to the grid of the
+/// refined corners (whose outer edges are e towards their dark side, shrinking or growing the
+/// grid), a transition at grid line j of k is then found t = b − e·g towards its dark side, with
+/// g = π·s·(1 − 2j/k) (s = +1 when the dark cell is on the side of increasing j, π = +1 for a
+/// dark border, −1 for an inverted marker): g = 1 on the outer edges, −(1 − 2/k) on the inner
+/// edge of the border. Two unknowns, a robust linear fit (one round of rejection); e is what
+/// the refined sides must move back. Fitting b separately is what makes this exact: how far
+/// the refinement's own rounds converge (blur wider than its profiles) does not matter.
+///
+/// Returns `(e, weight)`, the weight being Σ(g − ḡ)² (the fit's information on e), or `None`
+/// when the cells are too small (< [`RULER_MIN_CELL_PX`]: no plateau, the interior edges move
+/// differently from the outer ones), the cells cannot be told apart, or the fit is weak.
+pub fn edge_bias(
+    img: ImageView<'_>,
+    corners: &[[f32; 2]; 4],
+    cells: usize,
+    dark_inside: bool,
+    gamma: f32,
+) -> Option<(f32, f32)> {
+    let k = cells;
+    if !(3..=RULER_GRID).contains(&k) {
+        return None;
+    }
+    let side = (0..4)
+        .map(|i| dist(corners[i], corners[(i + 1) % 4]))
+        .fold(f32::INFINITY, f32::min);
+    let cell = side / k as f32;
+    if !cell.is_finite() || cell < RULER_MIN_CELL_PX {
+        return None;
+    }
+    let h = crate::detect::decode::SquareToQuad::new(corners)?;
+    let (w, ht) = (img.width(), img.height());
+    if !h.corners_inside(w, ht) {
+        return None;
+    }
+    let lut = &light_tables()[table_index(gamma)];
+    let identity = &light_tables()[0];
+    let kf = k as f32;
+    // Cell colours from a 3×3 sample of each cell's middle half (stored values).
+    let mut val = [0f32; RULER_GRID * RULER_GRID];
+    for r in 0..k {
+        for c in 0..k {
+            let mut s = 0.0;
+            for dy in [-0.25f32, 0.0, 0.25] {
+                for dx in [-0.25f32, 0.0, 0.25] {
+                    let [x, y] = h.map((c as f32 + 0.5 + dx) / kf, (r as f32 + 0.5 + dy) / kf);
+                    s += Tap::at(&img, x, y).read(identity);
+                }
+            }
+            val[r * k + c] = s / 9.0;
+        }
+    }
+    let vals = &val[..k * k];
+    let (mn, mx) = vals
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    if mx - mn < 16.0 {
+        return None;
+    }
+    // Two-means threshold; cells within a quarter of the contrast of it are doubtful.
+    let mut thr = 0.5 * (mn + mx);
+    let (mut lo, mut hi) = (mn, mx);
+    for _ in 0..3 {
+        let (mut sl, mut nl, mut sh, mut nh) = (0f32, 0f32, 0f32, 0f32);
+        for &v in vals {
+            if v > thr {
+                sh += v;
+                nh += 1.0;
+            } else {
+                sl += v;
+                nl += 1.0;
+            }
+        }
+        if nl == 0.0 || nh == 0.0 {
+            return None;
+        }
+        (lo, hi) = (sl / nl, sh / nh);
+        thr = 0.5 * (lo + hi);
+    }
+    let margin = 0.25 * (hi - lo);
+    let border_light = !dark_inside;
+    // Colour of each cell, Some(true) = light; outside the grid is the quiet zone, whose colour
+    // is not the border's.
+    let light = |r: isize, c: isize| -> Option<bool> {
+        if r < 0 || c < 0 || r >= k as isize || c >= k as isize {
+            return Some(!border_light);
+        }
+        let v = vals[r as usize * k + c as usize];
+        if (v - thr).abs() < margin {
+            None
+        } else {
+            Some(v > thr)
+        }
+    };
+    let pi = if dark_inside { 1.0 } else { -1.0 };
+    let mut obs = [(0f32, 0f32); RULER_MAX];
+    let mut n = 0usize;
+    let mut prof = [0f32; RULER_PROF];
+    let search = (0.5 * cell).min(RULER_SEARCH);
+    for dir in 0..2 {
+        for row in 0..k {
+            for j in 0..=k {
+                // The outer edges only at the middle rows (a cell from the corners, where the
+                // other side's edge bends the profile).
+                let outer = j == 0 || j == k;
+                if outer && (row == 0 || row + 1 == k) {
+                    continue;
+                }
+                let (ri, ji) = (row as isize, j as isize);
+                let (ca, cb) = if dir == 0 {
+                    (light(ri, ji - 1), light(ri, ji))
+                } else {
+                    (light(ji - 1, ri), light(ji, ri))
+                };
+                let (Some(la), Some(lb)) = (ca, cb) else {
+                    continue;
+                };
+                if la == lb {
+                    continue;
+                }
+                // The grid point and the direction of increasing j there.
+                let t = (row as f32 + 0.5) / kf;
+                let (u0, u1) = (j as f32 / kf, (j as f32 + 0.5) / kf);
+                let (p, q) = if dir == 0 {
+                    (h.map(u0, t), h.map(u1, t))
+                } else {
+                    (h.map(t, u0), h.map(t, u1))
+                };
+                let l = dist(p, q);
+                if l.is_nan() || l <= 1e-3 {
+                    continue;
+                }
+                // s = +1 when the dark cell is on the side of increasing j; the profile runs
+                // from the dark cell to the light one.
+                let s = if la { 1.0 } else { -1.0 };
+                let d = [-s * (q[0] - p[0]) / l, -s * (q[1] - p[1]) / l];
+                let Some(x) = fixed_crossing(&img, lut, p, d, search, &mut prof) else {
+                    continue;
+                };
+                let g = pi * s * (1.0 - 2.0 * j as f32 / kf);
+                if n < RULER_MAX {
+                    // Displacement towards the dark side: against the profile's direction.
+                    obs[n] = (g, -x);
+                    n += 1;
+                }
+            }
+        }
+    }
+    let obs = &obs[..n];
+    let (mut b, mut e, mut wt) = fit_ruler(obs, None)?;
+    // One round of rejection: a transition more than 3 robust deviations (at least 0.15 px) off.
+    let mut dev = [0f32; RULER_MAX];
+    for (o, r) in obs.iter().zip(dev.iter_mut()) {
+        *r = (o.1 - (b - e * o.0)).abs();
+    }
+    let dev = &mut dev[..n];
+    dev.sort_unstable_by(f32::total_cmp);
+    let cut = (3.0 * 1.4826 * dev[n / 2]).max(0.15);
+    if let Some(f) = fit_ruler(obs, Some((b, e, cut))) {
+        (b, e, wt) = f;
+    }
+    // Only an offset the fit resolves, and one larger than the ruler's own error, is undone:
+    // |e| above twice its standard error and above RULER_MIN_OFFSET (on the sharp, resampled
+    // OpenCV reference markers of tests/detect_reference.rs the ruler read about 0.1 px where
+    // the refined corners were within 0.15 px of the truth, and undoing it failed that test).
+    let (mut ss, mut m) = (0f32, 0f32);
+    for o in obs {
+        let r = o.1 - (b - e * o.0);
+        if r.abs() <= cut {
+            ss += r * r;
+            m += 1.0;
+        }
+    }
+    let se = (ss / (m - 2.0).max(1.0)).sqrt() / wt.max(1e-6).sqrt();
+    if e.abs() < (2.0 * se).max(RULER_MIN_OFFSET) {
+        e = 0.0;
+    }
+    let lim = (0.25 * cell).min(2.0);
+    e.is_finite().then(|| (e.clamp(-lim, lim), wt))
+}
+
+/// Least squares t = b − e·g over `obs` = (g, t) (only those within `keep.2` of the line
+/// `keep` gives, when given): `(b, e, Σ(g − ḡ)²)`, or `None` with fewer than 6 observations
+/// or too little spread in g to tell e from b.
+fn fit_ruler(obs: &[(f32, f32)], keep: Option<(f32, f32, f32)>) -> Option<(f32, f32, f32)> {
+    let (mut n, mut sg, mut st, mut sgg, mut sgt) = (0f64, 0f64, 0f64, 0f64, 0f64);
+    for &(g, t) in obs {
+        if let Some((b, e, cut)) = keep {
+            if (t - (b - e * g)).abs() > cut {
+                continue;
+            }
+        }
+        let (g, t) = (g as f64, t as f64);
+        n += 1.0;
+        sg += g;
+        st += t;
+        sgg += g * g;
+        sgt += g * t;
+    }
+    if n < 6.0 {
+        return None;
+    }
+    let var = sgg - sg * sg / n;
+    if var < 1.0 {
+        return None;
+    }
+    // t = b + c·g with c = −e.
+    let c = (sgt - sg * st / n) / var;
+    let b = (st - c * sg) / n;
+    (b.is_finite() && c.is_finite()).then_some((b as f32, -c as f32, var as f32))
+}
+
+/// Reach of [`fixed_crossing`] (px): where the edge is compared with the mean of the profile.
+const RULER_REACH: f32 = 1.5;
+/// How far from its start [`fixed_crossing`] looks for the edge at most (px; half a cell on
+/// smaller cells): the inner edge of the border is found up to b + 0.9·e from its grid line,
+/// about 2.4 px at blur σ 2 px, γ 2.2.
+const RULER_SEARCH: f32 = 2.5;
+/// Samples of the longest [`fixed_crossing`] profile (a quarter pixel apart).
+const RULER_PROF: usize = 2 * ((RULER_REACH + RULER_SEARCH) as usize * 4) + 1;
+
+/// The edge crossed by the profile from `p` along the unit direction `d` (dark to light), in px
+/// along `d`: the point x with v(x) = (v(x − R) + v(x + R)) / 2, R = [`RULER_REACH`], the one
+/// closest to `p` within `search` px, where v(x + R) − v(x − R) is at least half the profile's
+/// contrast (on a plateau the same equation holds up to the noise). That is where a half-way crossing between the ends
+/// of a profile of half-width R centred on the edge lands (the refinement's narrow round,
+/// converged), and unlike one pass of that crossing it does not depend on where the profile
+/// starts. `None` without 8 grey levels of contrast or without a root.
+fn fixed_crossing(
+    img: &ImageView<'_>,
+    lut: &[f32; 256],
+    p: [f32; 2],
+    d: [f32; 2],
+    search: f32,
+    prof: &mut [f32; RULER_PROF],
+) -> Option<f32> {
+    let identity = &light_tables()[0];
+    const DS: f32 = 0.25;
+    let reach = (RULER_REACH / DS).round() as usize;
+    let steps = (((RULER_REACH + search.max(0.0)) / DS).round() as usize).min(RULER_PROF / 2);
+    let np = 2 * steps + 1;
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for (i, o) in prof[..np].iter_mut().enumerate() {
+        let s = (i as f32 - steps as f32) * DS;
+        let tap = Tap::at(img, p[0] + d[0] * s, p[1] + d[1] * s);
+        let v = tap.read(identity);
+        lo = lo.min(v);
+        hi = hi.max(v);
+        *o = tap.read(lut);
+    }
+    if hi - lo < 8.0 {
+        return None;
+    }
+    let (plo, phi) = prof[..np]
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    let steep = 0.5 * (phi - plo);
+    let f = |i: usize| prof[i] - 0.5 * (prof[i - reach] + prof[i + reach]);
+    let mut best: Option<f32> = None;
+    for i in reach..np - reach - 1 {
+        let (f0, f1) = (f(i), f(i + 1));
+        if f0 < 0.0 && f1 >= 0.0 && prof[i + reach] - prof[i - reach] >= steep {
+            let x = (i as f32 + f0 / (f0 - f1) - steps as f32) * DS;
+            if best.is_none_or(|b: f32| x.abs() < b.abs()) {
+                best = Some(x);
+            }
+        }
+    }
+    best
+}
+
+/// `corners` with each side moved `d` px outwards (inwards for negative `d`) and re-intersected:
+/// the ruler's correction. Keeps `corners` if a pair of sides is (nearly) parallel.
+pub fn move_sides(corners: &[[f32; 2]; 4], d: f32) -> [[f32; 2]; 4] {
+    if d == 0.0 || !d.is_finite() {
+        return *corners;
+    }
+    let center = centroid(corners);
+    let lines: [Option<Line>; 4] = std::array::from_fn(|i| {
+        let (a, b) = (corners[i], corners[(i + 1) % 4]);
+        let len = dist(a, b);
+        if len.is_nan() || len <= 1e-3 {
+            return None;
+        }
+        let dir = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+        let mut nrm = [dir[1], -dir[0]];
+        let mid = [(a[0] + b[0]) * 0.5, (a[1] + b[1]) * 0.5];
+        if (mid[0] - center[0]) * nrm[0] + (mid[1] - center[1]) * nrm[1] < 0.0 {
+            nrm = [-nrm[0], -nrm[1]];
+        }
+        Some(([a[0] + nrm[0] * d, a[1] + nrm[1] * d], dir))
+    });
+    let mut out = *corners;
+    for i in 0..4 {
+        match (lines[(i + 3) % 4], lines[i]) {
+            (Some(a), Some(b)) => match intersect(a, b) {
+                Some(p) => out[i] = p,
+                None => return *corners,
+            },
+            _ => return *corners,
+        }
+    }
+    out
 }
 
 /// A line as a point and a unit direction.
