@@ -67,7 +67,11 @@ fn tutorial_photos_match_gold_corners() {
         };
         for (refine, tol) in [
             (CornerRefinement::None, 2.0),
-            (CornerRefinement::Lines, 1.5),
+            // The gold corners are OpenCV's integer polygon corners (its own test allows ±1 px),
+            // at the centres of the border pixels; refined corners sit on the outer edge, and
+            // since the edge ruler (2026-12-22) also undo the photo's gamma/blur bias, which
+            // moves them a further 0.1–0.2 px out (gboriginal id 19: 1.42 → 1.61 px in y).
+            (CornerRefinement::Lines, 2.0),
         ] {
             let p = DetectorParams {
                 corner_refinement: refine,

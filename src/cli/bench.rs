@@ -14,6 +14,9 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 /// Benchmarks.
+// The detect variant carries every detector parameter; the enum is parsed once per process, so
+// its size does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(clap::Subcommand, Debug)]
 pub enum Bench {
     /// Time marker detection per image: one warm-up, then --iters timed runs.
