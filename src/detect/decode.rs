@@ -173,7 +173,7 @@ pub fn decode(
     if best.is_some() || p.local_levels_min_clearance <= 0.0 {
         return best;
     }
-    decode_with(img, &h, dicts, p, read_bits_local)
+    decode_local(img, &h, dicts, p)
 }
 
 /// [`decode`] against one threshold for all cells: the plain reading, then, for a small
@@ -653,13 +653,12 @@ fn otsu(v: &[f32], min_std: f32) -> Option<f32> {
     Some(thr)
 }
 
-/// [`decode`] with one way of reading the cells.
-fn decode_with(
+/// [`decode`] against local levels ([`read_bits_local`]), each size read once.
+fn decode_local(
     img: ImageView<'_>,
     h: &SquareToQuad,
     dicts: &[Dictionary],
     p: &DecodeParams,
-    read: fn(ImageView<'_>, &SquareToQuad, usize, &DecodeParams) -> Option<Cells>,
 ) -> Option<Decoded> {
     let mut best: Option<Decoded> = None;
     let mut last_size = 0usize;
@@ -667,29 +666,10 @@ fn decode_with(
     for (di, d) in dicts.iter().enumerate() {
         let n = d.marker_size;
         if n != last_size {
-            bits = read(img, h, n, p);
+            bits = read_bits_local(img, h, n, p);
             last_size = n;
         }
-        let Some(cells) = bits else {
-            continue;
-        };
-        let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
-        if let Some(m) = d.identify(cells.code, max_err) {
-            let confidence = cells.confidence(m.hamming);
-            if confidence < p.min_confidence {
-                continue;
-            }
-            if best.is_none_or(|b| m.hamming < b.hamming) {
-                best = Some(Decoded {
-                    dict: di,
-                    id: m.id,
-                    rotation: m.rotation,
-                    hamming: m.hamming,
-                    inverted: cells.inverted,
-                    confidence,
-                });
-            }
-        }
+        try_match(d, di, bits, p, &mut best);
     }
     best
 }
