@@ -188,6 +188,21 @@ pub struct DetectorSection {
     pub edge_gamma: Option<f64>,
     /// Undo the edge bias measured on each marker's own cells (default true).
     pub edge_ruler: Option<bool>,
+    /// Smallest marker side to find, px (0 = OpenCV's limit from min_marker_perimeter_rate).
+    pub min_marker_px: Option<f64>,
+    /// Reject markers whose cells separate less cleanly than this (0..=1; default 0).
+    pub min_confidence: Option<f64>,
+    /// Contrast-relative threshold constant (0 = fixed constant, the default), its least
+    /// constant and the flat range below which a window keeps the full constant.
+    pub adaptive_thresh_contrast_rate: Option<f64>,
+    pub adaptive_thresh_constant_min: Option<f64>,
+    pub adaptive_thresh_flat_range: Option<f64>,
+    /// Second reading against local black/white levels (0 = off; default 0.15).
+    pub local_levels_min_clearance: Option<f64>,
+    /// Sharpened second reading of small candidates (0 = off; default 0.25) and the largest
+    /// cell (px) it applies to (default 4).
+    pub decode_sharpening: Option<f64>,
+    pub sharpen_max_cell_px: Option<f64>,
 }
 
 /// `[tracking]`: video mode of `run` (`crate::detect::track`).
@@ -538,6 +553,21 @@ impl Config {
         }
         if let Some(v) = d.edge_ruler {
             p.edge_ruler = v;
+        }
+        let numbers = [
+            (d.min_marker_px, &mut p.min_marker_px),
+            (d.min_confidence, &mut p.min_confidence),
+            (d.adaptive_thresh_contrast_rate, &mut p.adaptive_thresh_contrast_rate),
+            (d.adaptive_thresh_constant_min, &mut p.adaptive_thresh_constant_min),
+            (d.adaptive_thresh_flat_range, &mut p.adaptive_thresh_flat_range),
+            (d.local_levels_min_clearance, &mut p.local_levels_min_clearance),
+            (d.decode_sharpening, &mut p.decode_sharpening),
+            (d.sharpen_max_cell_px, &mut p.sharpen_max_cell_px),
+        ];
+        for (value, field) in numbers {
+            if let Some(v) = value {
+                *field = v;
+            }
         }
         if let Some(v) = &d.corner_refinement {
             p.corner_refinement = match v.as_str() {

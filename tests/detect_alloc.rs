@@ -8,21 +8,34 @@ use markerloc::detect::{Detector, DetectorParams};
 use markerloc::dictionary::Dictionary;
 use markerloc::image::GrayImage;
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 
+/// Counts per thread: the test harness runs the tests of this file on parallel threads, and a
+/// shared counter once caught the other test's allocations. With `threads == 1` the detector
+/// runs on the caller's thread, so the caller's count is the detector's.
 struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    // const-initialised: touching it never allocates (no lazy init inside the allocator).
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
+}
+fn bump() {
+    let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+}
+/// Allocations made so far by the calling thread.
+fn allocs() -> u64 {
+    ALLOCS.with(|c| c.get())
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        bump();
         unsafe { System.alloc(l) }
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        bump();
         unsafe { System.realloc(p, l, n) }
     }
 }
@@ -64,9 +77,9 @@ fn second_detect_on_same_size_does_not_allocate() {
     let view = img.view().unwrap();
     let first = det.detect(view).len();
     assert_eq!(first, 3);
-    let before = ALLOCS.load(Ordering::SeqCst);
+    let before = allocs();
     let second = det.detect(view).len();
-    let after = ALLOCS.load(Ordering::SeqCst);
+    let after = allocs();
     assert_eq!(second, 3);
     assert_eq!(
         after - before,
@@ -110,9 +123,9 @@ fn pyramid_search_of_a_large_frame_does_not_allocate() {
     let mut det = Detector::new(vec![dict], DetectorParams::default()).unwrap();
     let view = img.view().unwrap();
     assert_eq!(det.detect(view).len(), 2);
-    let before = ALLOCS.load(Ordering::SeqCst);
+    let before = allocs();
     let n = det.detect(view).len();
-    let after = ALLOCS.load(Ordering::SeqCst);
+    let after = allocs();
     assert_eq!(n, 2);
     assert_eq!(
         after - before,

@@ -248,3 +248,35 @@ fn cli_reports_config_errors_with_the_key() {
         "{err}"
     );
 }
+
+/// Every `[detector]` key reaches the detector's parameters (none silently ignored), and an
+/// out-of-range one is refused with its name.
+#[test]
+fn detector_keys_reach_the_detector() {
+    let text = "[detector]\nmin_marker_px = 12.0\nmin_confidence = 0.3\n\
+        adaptive_thresh_contrast_rate = 0.05\nadaptive_thresh_constant_min = 3.0\n\
+        adaptive_thresh_flat_range = 20.0\nlocal_levels_min_clearance = 0.0\n\
+        decode_sharpening = 0.5\nsharpen_max_cell_px = 6.0\nedge_ruler = false\n";
+    let p = Config::from_toml_str(text)
+        .unwrap()
+        .detector_params(DetectorParams::default())
+        .unwrap();
+    let d = DetectorParams::default();
+    let want = DetectorParams {
+        min_marker_px: 12.0,
+        min_confidence: 0.3,
+        adaptive_thresh_contrast_rate: 0.05,
+        adaptive_thresh_constant_min: 3.0,
+        adaptive_thresh_flat_range: 20.0,
+        local_levels_min_clearance: 0.0,
+        decode_sharpening: 0.5,
+        sharpen_max_cell_px: 6.0,
+        edge_ruler: false,
+        ..d
+    };
+    assert_eq!(p, want);
+    let e = Config::from_toml_str("[detector]\nmin_confidence = 2.0\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("min_confidence"), "{e}");
+}
