@@ -557,10 +557,22 @@ impl Config {
         let numbers = [
             (d.min_marker_px, &mut p.min_marker_px),
             (d.min_confidence, &mut p.min_confidence),
-            (d.adaptive_thresh_contrast_rate, &mut p.adaptive_thresh_contrast_rate),
-            (d.adaptive_thresh_constant_min, &mut p.adaptive_thresh_constant_min),
-            (d.adaptive_thresh_flat_range, &mut p.adaptive_thresh_flat_range),
-            (d.local_levels_min_clearance, &mut p.local_levels_min_clearance),
+            (
+                d.adaptive_thresh_contrast_rate,
+                &mut p.adaptive_thresh_contrast_rate,
+            ),
+            (
+                d.adaptive_thresh_constant_min,
+                &mut p.adaptive_thresh_constant_min,
+            ),
+            (
+                d.adaptive_thresh_flat_range,
+                &mut p.adaptive_thresh_flat_range,
+            ),
+            (
+                d.local_levels_min_clearance,
+                &mut p.local_levels_min_clearance,
+            ),
             (d.decode_sharpening, &mut p.decode_sharpening),
             (d.sharpen_max_cell_px, &mut p.sharpen_max_cell_px),
         ];

@@ -18,10 +18,39 @@ pub fn half(img: ImageView<'_>, out: &mut Vec<u8>) -> (usize, usize) {
         out.clear();
         out.resize(w * h, 0);
     }
+    half_rows(img, out, w, 0);
+    (w, h)
+}
+
+/// [`half`] on `pool`'s threads, by bands of rows (the same bytes).
+pub fn half_par(img: ImageView<'_>, out: &mut Vec<u8>, pool: &rayon::ThreadPool) -> (usize, usize) {
+    use rayon::prelude::*;
+    let (w, h) = (img.width() / 2, img.height() / 2);
+    if out.len() != w * h {
+        out.clear();
+        out.resize(w * h, 0);
+    }
+    let rows = h.div_ceil(pool.current_num_threads().max(1)).max(1);
+    pool.install(|| {
+        out.par_chunks_mut(rows * w.max(1))
+            .enumerate()
+            .for_each(|(k, band)| half_rows(img, band, w, k * rows));
+    });
+    (w, h)
+}
+
+/// Rows `y0..` of [`half`]'s output (`w` wide) into `out`, as many as it holds.
+fn half_rows(img: ImageView<'_>, out: &mut [u8], w: usize, y0: usize) {
     const EVEN: u64 = 0x00ff_00ff_00ff_00ff;
     // Per 16-bit lane: the sum of the lane's two bytes (≤ 510).
     let pairs = |v: u64| (v & EVEN) + (v >> 8 & EVEN);
-    for (y, o) in out.chunks_exact_mut(w.max(1)).take(h).enumerate() {
+    let h = img.height() / 2;
+    for (y, o) in out
+        .chunks_exact_mut(w.max(1))
+        .take(h.saturating_sub(y0))
+        .enumerate()
+    {
+        let y = y0 + y;
         let (r0, r1) = (img.row(2 * y), img.row(2 * y + 1));
         let (mut o8, mut a16, mut b16) = (
             o.chunks_exact_mut(8),
@@ -46,7 +75,6 @@ pub fn half(img: ImageView<'_>, out: &mut Vec<u8>) -> (usize, usize) {
             o[x] = ((a[0] as u16 + a[1] as u16 + b[0] as u16 + b[1] as u16 + 2) >> 2) as u8;
         }
     }
-    (w, h)
 }
 
 /// A corner found at half resolution (the centre of a border pixel there) in full-resolution
@@ -69,6 +97,30 @@ mod tests {
         // Block (0,0): 0, 17, 85, 102 → 51; block (1,0): 34, 51, 119, 136 → 85.
         assert_eq!(out, vec![51, 85]);
         assert_eq!(to_full([0.0, 3.0]), [0.5, 6.5]);
+    }
+
+    #[test]
+    fn row_bands_on_threads_give_the_same_bytes() {
+        let mut seed = 5u64;
+        for threads in [2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            for (w, h) in [(2, 2), (3, 3), (17, 9), (64, 4), (101, 31), (640, 481)] {
+                let data: Vec<u8> = (0..w * h)
+                    .map(|_| {
+                        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+                        (seed >> 56) as u8
+                    })
+                    .collect();
+                let img = GrayImage::from_vec(w, h, data).unwrap();
+                let (mut one, mut par) = (vec![], vec![7u8; 3]);
+                let a = half(img.view().unwrap(), &mut one);
+                let b = half_par(img.view().unwrap(), &mut par, &pool);
+                assert_eq!((a, &one), (b, &par), "{w}x{h}, {threads} threads");
+            }
+        }
     }
 
     #[test]

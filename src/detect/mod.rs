@@ -10,8 +10,10 @@
 //! ```
 //! Every stage owns its buffers, which are reused from frame to frame: after the first frame of a
 //! given size, `detect` does not allocate (tested with a counting allocator) when `threads == 1`.
-//! With `threads > 1` a frame's threshold rows, border following (by bands, see
-//! [`contours::Contours::find_par`]), decoding and refinement run on a rayon pool; the markers
+//! With `threads > 1` a frame runs on a rayon pool: the search's passes ([`search`]) at the
+//! same time, the first pyramid level and the threshold rows by bands, border following by
+//! bands when there are more threads than passes ([`contours::Contours::find_par`]), decoding
+//! and refinement by marker; the markers
 //! are identical, bit for bit, to one thread's (`tests/detect_threads.rs`), and rayon's job
 //! hand-over (and the collection of refined markers) allocates.
 //! Conventions are OpenCV's: pixel centres at integer coordinates, corners in the marker's
@@ -27,6 +29,7 @@ pub mod params;
 pub mod pyramid;
 pub mod quads;
 pub mod refine;
+pub mod search;
 pub mod threshold;
 pub mod track;
 
@@ -34,19 +37,10 @@ pub use params::{CornerRefinement, DetectorParams};
 
 use crate::dictionary::Dictionary;
 use crate::image::ImageView;
-use contours::{BorderFilter, Contours};
 use decode::{DecodeParams, Decoded};
-use quads::{Candidate, QuadLimits, Quads};
+use quads::Candidate;
+use search::PassSearch;
 use std::time::{Duration, Instant};
-use threshold::Threshold;
-
-/// With several threads, border following runs by bands on images of at least this many
-/// pixels (below it the stitching and the thread hand-over cost more than they save).
-const PAR_CONTOUR_PIXELS: usize = 200_000;
-/// Bands per thread of the banded border following: more than one, so that a thread that
-/// finishes a light band early takes another (work stealing), few enough that not many borders
-/// cross band edges (those are traced again on one thread).
-const CONTOUR_BANDS_PER_THREAD: usize = 2;
 
 /// A detected marker.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -93,13 +87,10 @@ struct Found {
 pub struct Detector {
     dicts: Vec<Dictionary>,
     params: DetectorParams,
-    /// `dicts` indices ordered by marker size, so cells are sampled once per size.
-    /// One threshold stage per pass of the search plan (each keeps its level's buffers).
-    thresholds: Vec<Threshold>,
+    /// The candidate search's passes, each with its own buffers (see [`search`]).
+    passes: Vec<PassSearch>,
     /// Levels 1.. of the frame's 2×2-mean pyramid.
     pyramid: pyramid::Pyramid,
-    contours: Contours,
-    quads: Quads,
     candidates: Vec<Candidate>,
     decoded: Vec<Option<Decoded>>,
     found: Vec<Found>,
@@ -107,7 +98,9 @@ pub struct Detector {
     /// The edge ruler's reading of each marker of `markers` (same order).
     biases: Vec<Bias>,
     timings: StageTimings,
-    pool: Option<rayon::ThreadPool>,
+    /// With `threads > 1`: the frame's workers. Shared (`Arc`) so that [`Self::run`] can enter
+    /// it while it borrows the detector.
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
 }
 
 impl Detector {
@@ -126,22 +119,20 @@ impl Detector {
             }
         }
         let pool = if params.threads > 1 {
-            Some(
+            Some(std::sync::Arc::new(
                 rayon::ThreadPoolBuilder::new()
                     .num_threads(params.threads)
                     .thread_name(|i| format!("markerloc-detect-{i}"))
                     .build()?,
-            )
+            ))
         } else {
             None
         };
         Ok(Self {
             dicts,
             params,
-            thresholds: Vec::new(),
+            passes: Vec::new(),
             pyramid: pyramid::Pyramid::default(),
-            contours: Contours::default(),
-            quads: Quads::default(),
             candidates: Vec::new(),
             decoded: Vec::new(),
             found: Vec::new(),
@@ -284,7 +275,21 @@ impl Detector {
         self.run(img, Some(out))
     }
 
-    fn run(&mut self, img: ImageView<'_>, mut debug: Option<&mut debug::StageImages>) -> &[Marker] {
+    /// One frame. With a pool the whole frame runs on one of its workers: the parallel stages
+    /// inside then split their work with `join`/`scope` from a worker, so a job no idle worker
+    /// has taken yet is run by the worker that made it (work stealing) instead of waiting for
+    /// a sleeping thread to wake, and the caller's thread is handed over once per frame instead
+    /// of once per parallel stage (measured: with the hand-over per stage, a band's job waited
+    /// up to 4 ms for its worker and two threads were no faster than one; `scripts/bench_threads.py`).
+    fn run(&mut self, img: ImageView<'_>, debug: Option<&mut debug::StageImages>) -> &[Marker] {
+        match self.pool.clone() {
+            Some(pool) => pool.install(|| self.run_here(img, debug)),
+            None => self.run_here(img, debug),
+        }
+        &self.markers
+    }
+
+    fn run_here(&mut self, img: ImageView<'_>, mut debug: Option<&mut debug::StageImages>) {
         let p = &self.params;
         let mut t = StageTimings::default();
         self.markers.clear();
@@ -295,80 +300,57 @@ impl Detector {
         let max_len = (p.max_marker_perimeter_rate * side) as usize;
 
         // 1–3. Threshold, follow borders, keep convex quads, once per pass of the plan: the
-        // small window on the base level of the pyramid, the wide ones on coarser levels.
+        // small window on the base level of the pyramid, the wide ones on coarser levels. The
+        // passes are independent (`search`): with a pool they run at the same time, and their
+        // candidates are joined in pass order, as one thread finds them.
         let plan = pyramid::plan(p, w, h);
+        let pool = self.pool.as_deref();
         let t0 = Instant::now();
-        self.pyramid.build(img, plan.top());
+        self.pyramid.build(img, plan.top(), pool);
         t.threshold += t0.elapsed();
-        if self.thresholds.len() < plan.passes.len() {
-            self.thresholds
-                .resize_with(plan.passes.len(), Threshold::default);
+        let n = plan.passes.len();
+        if self.passes.len() < n {
+            self.passes.resize_with(n, PassSearch::default);
         }
-        for (pass_no, (pass, th)) in plan
-            .passes
-            .iter()
-            .zip(self.thresholds.iter_mut())
-            .enumerate()
-        {
-            let Some(src) = self.pyramid.level(img, pass.level) else {
-                continue;
-            };
-            let scale = 1usize << pass.level;
-            let (min_l, max_l) = (min_len.div_ceil(scale).max(4), max_len / scale);
-            let lim = QuadLimits {
-                accuracy_rate: p.polygonal_approx_accuracy_rate,
-                min_corner_distance_rate: p.min_corner_distance_rate,
-                min_distance_to_border: p.min_distance_to_border.div_ceil(scale),
-                width: src.width(),
-                height: src.height(),
-            };
-            if src.width() < 3 || src.height() < 3 || max_l < min_l {
-                continue;
+        let len = search::Lengths {
+            min: min_len,
+            max: max_len,
+        };
+        let pyr = &self.pyramid;
+        let searches = &mut self.passes[..n];
+        match pool {
+            Some(pool) if debug.is_none() && n > 1 => {
+                use rayon::prelude::*;
+                let threads = search::Threads {
+                    pool: Some(pool),
+                    banded_contours: pool.current_num_threads() > n,
+                };
+                searches
+                    .par_iter_mut()
+                    .zip(plan.passes.as_slice())
+                    .enumerate()
+                    .with_max_len(1)
+                    .for_each(|(k, (s, pass))| {
+                        s.run(p, *pass, k, pyr.level(img, pass.level), len, threads, None)
+                    });
             }
-            // `run` sizes its own buffers (once per frame size: no allocation after that).
-            let t0 = Instant::now();
-            let c = threshold::Constant {
-                c: p.adaptive_thresh_constant,
-                rate: p.adaptive_thresh_contrast_rate,
-                min: p.adaptive_thresh_constant_min,
-                flat: p.adaptive_thresh_flat_range,
-            };
-            let bin = th.run_with(src, pass.win, &c, self.pool.as_ref());
-            let t1 = Instant::now();
-            if let Some(d) = debug.as_deref_mut() {
-                d.threshold(pass_no, pass.level, pass.win, &bin);
-            }
-            // A dark-bordered marker's edge is an outer border, an inverted one's a hole.
-            let filter = BorderFilter {
-                min_len: min_l,
-                max_len: max_l,
-                holes: p.detect_inverted_marker,
-                slack: contours::DEFAULT_SLACK,
-            };
-            match &self.pool {
-                Some(pool) if src.width() * src.height() >= PAR_CONTOUR_PIXELS => {
-                    let bands = pool.current_num_threads() * CONTOUR_BANDS_PER_THREAD;
-                    self.contours.find_par(bin, &filter, pool, bands)
-                }
-                _ => self.contours.find(bin, &filter),
-            }
-            let t2 = Instant::now();
-            if let Some(d) = debug.as_deref_mut() {
-                d.contours(pass_no, src, &self.contours);
-            }
-            let first = self.candidates.len();
-            self.quads
-                .extract(&self.contours, &lim, &mut self.candidates);
-            if pass.level > 0 {
-                for c in &mut self.candidates[first..] {
-                    c.corners = level_corners_to_full(&c.corners, pass.level);
-                    c.perimeter *= scale as f32;
-                    c.level = pass.level as u8;
+            _ => {
+                let threads = search::Threads {
+                    pool,
+                    banded_contours: true,
+                };
+                for (k, (s, pass)) in searches.iter_mut().zip(&plan.passes).enumerate() {
+                    let src = pyr.level(img, pass.level);
+                    s.run(p, *pass, k, src, len, threads, debug.as_deref_mut());
                 }
             }
-            t.threshold += t1 - t0;
-            t.contours += t2 - t1;
-            t.quads += t2.elapsed();
+        }
+        // With a pool the passes' times are added up: CPU spent per stage, not wall time.
+        for s in searches.iter() {
+            self.candidates.extend_from_slice(&s.candidates);
+            t.threshold += s.threshold_time;
+            t.contours += s.contours_time;
+            t.quads += s.quads_time;
         }
         if p.adaptive_thresh_win_size_min < p.adaptive_thresh_win_size_max {
             drop_repeats(&mut self.candidates);
@@ -496,7 +478,6 @@ impl Detector {
         }
         t.refine = t0.elapsed();
         self.timings = t;
-        &self.markers
     }
 }
 
@@ -549,19 +530,6 @@ fn correct_edge_bias(markers: &mut [Marker], biases: &[Bias]) {
         if let Some(v) = b.measured.map(|(v, _)| v).or(frame) {
             m.corners = refine::move_sides(&m.corners, b.outward * v);
         }
-    }
-}
-
-/// Corners of a quad found on pyramid level `k ≥ 1` (centres of its border pixels there) in
-/// full-resolution coordinates, moved out to the centres of the outermost full-resolution
-/// pixels of that border (the level pixel's edge is `2^(k−1)` full pixels out from its centre;
-/// decoding and refinement add the last half pixel, as for a full-resolution quad).
-fn level_corners_to_full(c: &[[f32; 2]; 4], k: usize) -> [[f32; 2]; 4] {
-    let full = c.map(|p| pyramid::to_full(p, k));
-    if k == 1 {
-        decode::expand_half_pixel(&full)
-    } else {
-        decode::expand_by(&full, ((1usize << k) - 1) as f32 * 0.5)
     }
 }
 

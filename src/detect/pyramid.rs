@@ -101,8 +101,10 @@ pub struct Pyramid {
 
 impl Pyramid {
     /// Build levels `1..=top` of `img` (each the 2×2 mean of the one before). Allocates only
-    /// when a level grows past what it held before.
-    pub fn build(&mut self, img: ImageView<'_>, top: usize) {
+    /// when a level grows past what it held before. With a pool, level 1 (which reads the
+    /// whole frame: most of the time at 4K) is made by row bands at the same time, with the
+    /// same bytes.
+    pub fn build(&mut self, img: ImageView<'_>, top: usize, pool: Option<&rayon::ThreadPool>) {
         let top = top.min(MAX_LEVEL);
         if self.levels.len() < top {
             self.levels.resize_with(top, Vec::new);
@@ -116,9 +118,10 @@ impl Pyramid {
             } else {
                 ImageView::from_packed(&done[k - 2], pw, ph).ok()
             };
-            self.sizes[k] = match prev {
-                Some(v) => decimate::half(v, &mut rest[0]),
-                None => (0, 0),
+            self.sizes[k] = match (prev, pool) {
+                (Some(v), Some(pool)) if k == 1 => decimate::half_par(v, &mut rest[0], pool),
+                (Some(v), _) => decimate::half(v, &mut rest[0]),
+                (None, _) => (0, 0),
             };
         }
     }
@@ -207,7 +210,7 @@ mod tests {
         let img = GrayImage::from_vec(64, 40, data).unwrap();
         let v = img.view().unwrap();
         let mut pyr = Pyramid::default();
-        pyr.build(v, 3);
+        pyr.build(v, 3, None);
         let mut want = vec![];
         let (w1, h1) = decimate::half(v, &mut want);
         let l1 = pyr.level(v, 1).unwrap();

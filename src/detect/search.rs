@@ -1,0 +1,151 @@
+//! One pass of the candidate search (steps 1–3 of [`super::Detector`]): threshold a pyramid
+//! level with one window, follow the borders, keep the convex quads, their corners mapped to
+//! full resolution.
+//!
+//! Each pass owns its buffers, so the passes of a frame are independent and, with a thread
+//! pool, run at the same time (`Detector::run_here`): the candidates are then concatenated in
+//! pass order, which gives exactly the one-thread list. This is the split that pays on two
+//! cores: the banded border following of one pass (`contours::banded`) costs about 1.8 times
+//! the one-thread CPU on a cluttered 1920x1080 level (borders that cross a band edge are traced
+//! in part by the bands and again on one thread), so with no more threads than passes each
+//! pass follows its borders on one thread, and the bands are kept for larger pools.
+
+use super::contours::{self, BorderFilter, Contours};
+use super::debug::StageImages;
+use super::decode;
+use super::params::DetectorParams;
+use super::pyramid;
+use super::pyramid::Pass;
+use super::quads::{Candidate, QuadLimits, Quads};
+use super::threshold::{self, Threshold};
+use crate::image::ImageView;
+use std::time::{Duration, Instant};
+
+/// With a pool, one pass's border following runs by bands on levels of at least this many
+/// pixels (below it the stitching and the thread hand-over cost more than they save).
+const PAR_CONTOUR_PIXELS: usize = 200_000;
+/// Bands per thread of the banded border following: more than one, so that a thread that
+/// finishes a light band early takes another (work stealing), few enough that not many borders
+/// cross band edges (those are traced again on one thread).
+const CONTOUR_BANDS_PER_THREAD: usize = 2;
+
+/// Contour lengths (full-resolution pixels) a frame's candidates may have.
+#[derive(Clone, Copy, Debug)]
+pub struct Lengths {
+    pub min: usize,
+    pub max: usize,
+}
+
+/// How one pass may use the frame's threads.
+#[derive(Clone, Copy)]
+pub struct Threads<'a> {
+    pub pool: Option<&'a rayon::ThreadPool>,
+    /// Follow borders by bands (the pool has threads to spare beyond the passes).
+    pub banded_contours: bool,
+}
+
+/// One pass's buffers, its candidates (full-resolution corners) and its stage times.
+#[derive(Default)]
+pub struct PassSearch {
+    threshold: Threshold,
+    contours: Contours,
+    quads: Quads,
+    pub candidates: Vec<Candidate>,
+    pub threshold_time: Duration,
+    pub contours_time: Duration,
+    pub quads_time: Duration,
+}
+
+impl PassSearch {
+    /// Run `pass` on `src` (its pyramid level; `None` when the level is missing) and keep its
+    /// candidates. `debug` pictures the threshold and the borders as pass `pass_no`.
+    /// Allocation-free once its buffers have seen a frame of the same size.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run(
+        &mut self,
+        p: &DetectorParams,
+        pass: Pass,
+        pass_no: usize,
+        src: Option<ImageView<'_>>,
+        len: Lengths,
+        threads: Threads<'_>,
+        mut debug: Option<&mut StageImages>,
+    ) {
+        self.candidates.clear();
+        self.threshold_time = Duration::ZERO;
+        self.contours_time = Duration::ZERO;
+        self.quads_time = Duration::ZERO;
+        let Some(src) = src else {
+            return;
+        };
+        let scale = 1usize << pass.level;
+        let (min_l, max_l) = (len.min.div_ceil(scale).max(4), len.max / scale);
+        if src.width() < 3 || src.height() < 3 || max_l < min_l {
+            return;
+        }
+        let lim = QuadLimits {
+            accuracy_rate: p.polygonal_approx_accuracy_rate,
+            min_corner_distance_rate: p.min_corner_distance_rate,
+            min_distance_to_border: p.min_distance_to_border.div_ceil(scale),
+            width: src.width(),
+            height: src.height(),
+        };
+        let t0 = Instant::now();
+        let c = threshold::Constant {
+            c: p.adaptive_thresh_constant,
+            rate: p.adaptive_thresh_contrast_rate,
+            min: p.adaptive_thresh_constant_min,
+            flat: p.adaptive_thresh_flat_range,
+        };
+        let bin = self.threshold.run_with(src, pass.win, &c, threads.pool);
+        let t1 = Instant::now();
+        if let Some(d) = debug.as_deref_mut() {
+            d.threshold(pass_no, pass.level, pass.win, &bin);
+        }
+        // A dark-bordered marker's edge is an outer border, an inverted one's a hole.
+        let filter = BorderFilter {
+            min_len: min_l,
+            max_len: max_l,
+            holes: p.detect_inverted_marker,
+            slack: contours::DEFAULT_SLACK,
+        };
+        match threads.pool {
+            Some(pool)
+                if threads.banded_contours && src.width() * src.height() >= PAR_CONTOUR_PIXELS =>
+            {
+                let bands = pool.current_num_threads() * CONTOUR_BANDS_PER_THREAD;
+                self.contours.find_par(bin, &filter, pool, bands)
+            }
+            _ => self.contours.find(bin, &filter),
+        }
+        let t2 = Instant::now();
+        if let Some(d) = debug {
+            d.contours(pass_no, src, &self.contours);
+        }
+        self.quads
+            .extract(&self.contours, &lim, &mut self.candidates);
+        if pass.level > 0 {
+            for c in &mut self.candidates {
+                c.corners = level_corners_to_full(&c.corners, pass.level);
+                c.perimeter *= scale as f32;
+                c.level = pass.level as u8;
+            }
+        }
+        self.threshold_time = t1 - t0;
+        self.contours_time = t2 - t1;
+        self.quads_time = t2.elapsed();
+    }
+}
+
+/// Corners of a quad found on pyramid level `k ≥ 1` (centres of its border pixels there) in
+/// full-resolution coordinates, moved out to the centres of the outermost full-resolution
+/// pixels of that border (the level pixel's edge is `2^(k−1)` full pixels out from its centre;
+/// decoding and refinement add the last half pixel, as for a full-resolution quad).
+fn level_corners_to_full(c: &[[f32; 2]; 4], k: usize) -> [[f32; 2]; 4] {
+    let full = c.map(|p| pyramid::to_full(p, k));
+    if k == 1 {
+        decode::expand_half_pixel(&full)
+    } else {
+        decode::expand_by(&full, ((1usize << k) - 1) as f32 * 0.5)
+    }
+}
