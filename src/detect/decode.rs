@@ -559,7 +559,7 @@ fn read_cells(
 ) {
     // `samples_per_cell` is at most 16 (`DetectorParams::validate`).
     const MAX_SAMPLES: usize = MAX_GRID * 16;
-    let s = s.min(16);
+    let s = s.clamp(1, 16);
     let n = m * s;
     if m == 0 || m > MAX_GRID || cells.len() < m * m {
         return;
@@ -579,17 +579,20 @@ fn read_cells(
     for (rk, &v) in t.iter().enumerate() {
         let row = &mut cells[(rk / s) * m..(rk / s + 1) * m];
         let (bx, by, bw) = (hm[1] * v + hm[2], hm[4] * v + hm[5], hm[7] * v + 1.0);
-        for (ck, &u) in t.iter().enumerate() {
-            let w = hm[6] * u + bw;
-            let w = if w.abs() < 1e-6 { 1e-6 } else { w };
-            let iw = 1.0 / w;
-            let (x, y) = ((hm[0] * u + bx) * iw, (hm[3] * u + by) * iw);
-            let val = if inside {
-                sample_inside(&img, x, y)
-            } else {
-                sample(&img, x, y)
-            };
-            row[ck / s] += val;
+        // Cell by cell, its `s` samples in order (the order of the sums is the sample order).
+        for (cell, us) in row.iter_mut().zip(t.chunks_exact(s)) {
+            for &u in us {
+                let w = hm[6] * u + bw;
+                let w = if w.abs() < 1e-6 { 1e-6 } else { w };
+                let iw = 1.0 / w;
+                let (x, y) = ((hm[0] * u + bx) * iw, (hm[3] * u + by) * iw);
+                let val = if inside {
+                    sample_inside(&img, x, y)
+                } else {
+                    sample(&img, x, y)
+                };
+                *cell += val;
+            }
         }
     }
     for c in &mut cells[..m * m] {
@@ -601,26 +604,45 @@ fn read_cells(
 /// outside still gets [`sample`]'s answer, never a panic).
 #[inline(always)]
 fn sample_inside(img: &ImageView<'_>, x: f32, y: f32) -> f32 {
-    // Negative or NaN truncates to 0 and then fails the range checks below.
-    if !(x >= 0.0 && y >= 0.0) {
-        return sample(img, x, y);
-    }
-    let (x0, y0) = (x as usize, y as usize);
-    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-    let (data, stride) = (img.data(), img.stride());
-    let i = y0 * stride + x0;
-    match (
-        x0 + 1 < img.width() && y0 + 1 < img.height(),
-        data.get(i..i + 2),
-        data.get(i + stride..i + stride + 2),
-    ) {
-        (true, Some(r0), Some(r1)) => {
-            let top = r0[0] as f32 + (r0[1] as f32 - r0[0] as f32) * fx;
-            let bot = r1[0] as f32 + (r1[1] as f32 - r1[0] as f32) * fx;
+    match pixels_2x2(img, x, y) {
+        Some(([a, b, c, d], [fx, fy])) => {
+            let top = a as f32 + (b as f32 - a as f32) * fx;
+            let bot = c as f32 + (d as f32 - c as f32) * fx;
             top + (bot - top) * fy
         }
-        _ => sample(img, x, y),
+        None => sample(img, x, y),
     }
+}
+
+/// The pixels `(x0, y0)`, `(x0 + 1, y0)`, `(x0, y0 + 1)`, `(x0 + 1, y0 + 1)` around `(x, y)`
+/// (`x0`, `y0` its integer parts) and the weights `(x − x0, y − y0)`, when all four are inside
+/// the image (`None` otherwise, and for NaN): the unclamped case of [`sample`], which reads the
+/// same pixels with the same weights there. The inner loop of decoding and refinement.
+#[inline(always)]
+pub(crate) fn pixels_2x2(img: &ImageView<'_>, x: f32, y: f32) -> Option<([u8; 4], [f32; 2])> {
+    // Exact in f32 (at most 2^24), so below them x0 + 1 < w and y0 + 1 < h.
+    let lim = |n: usize| n.saturating_sub(1).min(1 << 24) as f32;
+    // False for NaN.
+    if !(x >= 0.0 && y >= 0.0 && x < lim(img.width()) && y < lim(img.height())) {
+        return None;
+    }
+    // SAFETY: 0 <= x, y < 2^24 and finite, so both truncate into u32 (a plain `as usize` is
+    // a saturating conversion, which was the largest part of a sample's instructions under
+    // callgrind).
+    let (x0, y0) = unsafe {
+        (
+            x.to_int_unchecked::<u32>() as usize,
+            y.to_int_unchecked::<u32>() as usize,
+        )
+    };
+    let stride = img.stride();
+    let i = y0 * stride + x0;
+    // Rows y0 and y0 + 1 both exist and hold x0 + 1.
+    let q = img.data().get(i..i + stride + 2)?;
+    Some((
+        [q[0], q[1], q[stride], q[stride + 1]],
+        [x - x0 as f32, y - y0 as f32],
+    ))
 }
 
 /// Otsu's threshold of a small set of values (the cell means), or `None` when their standard

@@ -70,6 +70,13 @@ fn light_tables() -> &'static [[f32; 256]; GAMMA_TABLES] {
     })
 }
 
+/// The light table for `gamma`, or `None` for γ 1, whose table is the identity: the profiles
+/// are then the stored values, read once (bit for bit what the table gives).
+fn light_table(gamma: f32) -> Option<&'static [f32; 256]> {
+    let i = table_index(gamma);
+    (i > 0).then(|| &light_tables()[i])
+}
+
 fn table_index(g: f32) -> usize {
     if !g.is_finite() {
         return 0;
@@ -88,7 +95,7 @@ pub fn refine_corners(
     dark_inside: bool,
     gamma: f32,
 ) -> [[f32; 2]; 4] {
-    let lut = &light_tables()[table_index(gamma)];
+    let lut = light_table(gamma);
     // The self-consistent crossing (see `crossing`) goes with reading in light: on linear
     // images it moved the worst frame of the synthetic `run` test from 0.098 m to 0.110 m
     // (tests/run_pipeline.rs bounds it at 0.10 m), so linear images keep the mid-level crossing.
@@ -111,8 +118,9 @@ pub fn refine_corners(
         for (i, s) in sides.iter_mut().enumerate() {
             s.gather(img, c[i], c[(i + 1) % 4], center, cell, dark_inside, round);
         }
-        let lines: [Option<Line>; 4] =
-            std::array::from_fn(|i| sides[i].fit(lut, dark_inside, self_consistent && round == 0));
+        let lines: [Option<Line>; 4] = std::array::from_fn(|i| {
+            sides[i].fit(&img, lut, dark_inside, self_consistent && round == 0)
+        });
         let mut next = c;
         let mut far = false;
         for i in 0..4 {
@@ -213,8 +221,7 @@ pub fn edge_bias(
     if !h.corners_inside(w, ht) {
         return None;
     }
-    let lut = &light_tables()[table_index(gamma)];
-    let identity = &light_tables()[0];
+    let lut = light_table(gamma);
     let kf = k as f32;
     // Cell colours from a 3×3 sample of each cell's middle half (stored values).
     let mut val = [0f32; RULER_GRID * RULER_GRID];
@@ -224,7 +231,7 @@ pub fn edge_bias(
             for dy in [-0.25f32, 0.0, 0.25] {
                 for dx in [-0.25f32, 0.0, 0.25] {
                     let [x, y] = h.map((c as f32 + 0.5 + dx) / kf, (r as f32 + 0.5 + dy) / kf);
-                    s += Tap::at(&img, x, y).read(identity);
+                    s += Tap::at(&img, x, y).value();
                 }
             }
             val[r * k + c] = s / 9.0;
@@ -410,13 +417,12 @@ const RULER_PROF: usize = 2 * ((RULER_REACH + RULER_SEARCH) as usize * 4) + 1;
 /// starts. `None` without 8 grey levels of contrast or without a root.
 fn fixed_crossing(
     img: &ImageView<'_>,
-    lut: &[f32; 256],
+    lut: Option<&[f32; 256]>,
     p: [f32; 2],
     d: [f32; 2],
     search: f32,
     prof: &mut [f32; RULER_PROF],
 ) -> Option<f32> {
-    let identity = &light_tables()[0];
     const DS: f32 = 0.25;
     let reach = (RULER_REACH / DS).round() as usize;
     let steps = (((RULER_REACH + search.max(0.0)) / DS).round() as usize).min(RULER_PROF / 2);
@@ -425,10 +431,10 @@ fn fixed_crossing(
     for (i, o) in prof[..np].iter_mut().enumerate() {
         let s = (i as f32 - steps as f32) * DS;
         let tap = Tap::at(img, p[0] + d[0] * s, p[1] + d[1] * s);
-        let v = tap.read(identity);
+        let v = tap.value();
         lo = lo.min(v);
         hi = hi.max(v);
-        *o = tap.read(lut);
+        *o = lut.map_or(v, |t| tap.read(t));
     }
     if hi - lo < 8.0 {
         return None;
@@ -499,7 +505,19 @@ struct Tap {
 }
 
 impl Tap {
+    /// The four pixels around `(x, y)` (borders replicated) and the weights. A point with its
+    /// 2×2 neighbourhood inside the image (nearly every sample) is read straight from the
+    /// buffer: for such a point the clamping below changes nothing, so the tap is the same.
+    #[inline(always)]
     fn at(img: &ImageView<'_>, x: f32, y: f32) -> Self {
+        match crate::detect::decode::pixels_2x2(img, x, y) {
+            Some((px, f)) => Self { px, f },
+            None => Self::at_clamped(img, x, y),
+        }
+    }
+
+    #[cold]
+    fn at_clamped(img: &ImageView<'_>, x: f32, y: f32) -> Self {
         let (w, h) = (img.width(), img.height());
         let x = if x.is_nan() {
             0.0
@@ -524,7 +542,18 @@ impl Tap {
     /// The sample in the units of `lut` (bilinear in those units).
     #[inline]
     fn read(&self, lut: &[f32; 256]) -> f32 {
-        let [a, b, c, d] = self.px.map(|v| lut[v as usize]);
+        self.lerp(self.px.map(|v| lut[v as usize]))
+    }
+
+    /// The sample in stored values: [`Self::read`] through the identity table (light table 0
+    /// holds `v as f32`), without the table.
+    #[inline(always)]
+    fn value(&self) -> f32 {
+        self.lerp(self.px.map(f32::from))
+    }
+
+    #[inline(always)]
+    fn lerp(&self, [a, b, c, d]: [f32; 4]) -> f32 {
         let top = a + (b - a) * self.f[0];
         let bot = c + (d - c) * self.f[0];
         top + (bot - top) * self.f[1]
@@ -544,7 +573,9 @@ struct Side {
     n: usize,
     /// Whether profile k has enough contrast (8 grey levels in stored values).
     ok: [bool; MAX_POINTS],
-    taps: [Tap; MAX_TAPS],
+    /// The samples in stored values, profile after profile (read again through a light
+    /// table, when there is one, by [`Side::profile`]).
+    vals: [f32; MAX_TAPS],
 }
 
 impl Default for Side {
@@ -557,7 +588,7 @@ impl Default for Side {
             round: 0,
             n: 0,
             ok: [false; MAX_POINTS],
-            taps: [Tap::default(); MAX_TAPS],
+            vals: [0.0; MAX_TAPS],
         }
     }
 }
@@ -616,18 +647,18 @@ impl Side {
         self.nrm = nrm;
         self.ds = ds;
         self.steps = steps;
-        let identity = &light_tables()[0];
         for k in 0..npts {
             let t = skip + usable * (k as f32 + 0.5) / npts as f32;
             let base = [a[0] + d[0] * t, a[1] + d[1] * t];
             self.base[k] = base;
-            let taps = &mut self.taps[k * np..(k + 1) * np];
+            let vals = &mut self.vals[k * np..(k + 1) * np];
             let (mut lo_in, mut hi_in) = (f32::INFINITY, f32::NEG_INFINITY);
             let (mut lo_out, mut hi_out) = (f32::INFINITY, f32::NEG_INFINITY);
-            for (j, tap) in taps.iter_mut().enumerate() {
+            for (j, val) in vals.iter_mut().enumerate() {
+                // As `Side::tap` (which `profile` uses to read the sample again).
                 let s = (j as f32 - steps as f32) * ds;
-                *tap = Tap::at(&img, base[0] + nrm[0] * s, base[1] + nrm[1] * s);
-                let v = tap.read(identity);
+                let v = Tap::at(&img, base[0] + nrm[0] * s, base[1] + nrm[1] * s).value();
+                *val = v;
                 if j <= steps {
                     lo_in = lo_in.min(v);
                     hi_in = hi_in.max(v);
@@ -648,24 +679,54 @@ impl Side {
         self.n = npts;
     }
 
-    /// Profile `k` through `lut`, dark side first (negated for inverted markers).
+    /// Sample `j` of profile `k` (`base[k]`, `nrm`, `ds` and `steps` set).
+    #[inline(always)]
+    fn tap(&self, img: &ImageView<'_>, k: usize, j: usize) -> Tap {
+        let s = (j as f32 - self.steps as f32) * self.ds;
+        let (b, n) = (self.base[k], self.nrm);
+        Tap::at(img, b[0] + n[0] * s, b[1] + n[1] * s)
+    }
+
+    /// Profile `k` through `lut` (`None`: the stored values, as gathered; else its samples
+    /// taken again, the same taps), dark side first (negated for inverted markers).
     fn profile<'a>(
-        &self,
+        &'a self,
+        img: &ImageView<'_>,
         k: usize,
-        lut: &[f32; 256],
+        lut: Option<&[f32; 256]>,
         dark_inside: bool,
         out: &'a mut [f32; 2 * MAX_STEPS + 1],
     ) -> &'a [f32] {
         let np = self.np();
-        let sign = if dark_inside { 1.0 } else { -1.0 };
-        for (o, t) in out.iter_mut().zip(&self.taps[k * np..(k + 1) * np]) {
-            *o = sign * t.read(lut);
+        let range = k * np..(k + 1) * np;
+        match lut {
+            // Dark inside: the stored values as they are (the sign is +1).
+            None if dark_inside => &self.vals[range],
+            None => {
+                for (o, v) in out.iter_mut().zip(&self.vals[range]) {
+                    *o = -v;
+                }
+                &out[..np]
+            }
+            Some(lut) => {
+                let sign = if dark_inside { 1.0 } else { -1.0 };
+                for (j, o) in out[..np].iter_mut().enumerate() {
+                    *o = sign * self.tap(img, k, j).read(lut);
+                }
+                &out[..np]
+            }
         }
-        &out[..np]
     }
 
-    /// Line through the half-way crossings of every profile, read through `lut`.
-    fn fit(&self, lut: &[f32; 256], dark_inside: bool, self_consistent: bool) -> Option<Line> {
+    /// Line through the half-way crossings of every profile, read through `lut` (`None`: the
+    /// stored values).
+    fn fit(
+        &self,
+        img: &ImageView<'_>,
+        lut: Option<&[f32; 256]>,
+        dark_inside: bool,
+        self_consistent: bool,
+    ) -> Option<Line> {
         let mut pts = [[0f32; 2]; MAX_POINTS];
         let mut count = 0;
         let mut buf = [0f32; 2 * MAX_STEPS + 1];
@@ -673,7 +734,7 @@ impl Side {
             if !self.ok[k] {
                 continue;
             }
-            let prof = self.profile(k, lut, dark_inside, &mut buf);
+            let prof = self.profile(img, k, lut, dark_inside, &mut buf);
             if let Some(x) = crossing(prof, self.steps, self_consistent) {
                 let s = (x - self.steps as f32) * self.ds;
                 let b = self.base[k];
