@@ -620,8 +620,9 @@ fn sample_inside(img: &ImageView<'_>, x: f32, y: f32) -> f32 {
 /// same pixels with the same weights there. The inner loop of decoding and refinement.
 #[inline(always)]
 pub(crate) fn pixels_2x2(img: &ImageView<'_>, x: f32, y: f32) -> Option<([u8; 4], [f32; 2])> {
-    // Exact in f32 (at most 2^24), so below them x0 + 1 < w and y0 + 1 < h.
-    let lim = |n: usize| n.saturating_sub(1).min(1 << 24) as f32;
+    // Exact in f32 (at most 2^24), so below them x0 + 1 < w and y0 + 1 < h. Through u32: a
+    // u64 → f32 conversion takes several instructions on x86_64, a u32 one (exact here) one.
+    let lim = |n: usize| n.saturating_sub(1).min(1 << 24) as u32 as f32;
     // False for NaN.
     if !(x >= 0.0 && y >= 0.0 && x < lim(img.width()) && y < lim(img.height())) {
         return None;
@@ -629,14 +630,9 @@ pub(crate) fn pixels_2x2(img: &ImageView<'_>, x: f32, y: f32) -> Option<([u8; 4]
     // SAFETY: 0 <= x, y < 2^24 and finite, so both truncate into u32 (a plain `as usize` is
     // a saturating conversion, which was the largest part of a sample's instructions under
     // callgrind).
-    let (x0, y0) = unsafe {
-        (
-            x.to_int_unchecked::<u32>() as usize,
-            y.to_int_unchecked::<u32>() as usize,
-        )
-    };
+    let (x0, y0) = unsafe { (x.to_int_unchecked::<u32>(), y.to_int_unchecked::<u32>()) };
     let stride = img.stride();
-    let i = y0 * stride + x0;
+    let i = y0 as usize * stride + x0 as usize;
     // Rows y0 and y0 + 1 both exist and hold x0 + 1.
     let q = img.data().get(i..i + stride + 2)?;
     Some((
