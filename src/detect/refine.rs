@@ -893,6 +893,51 @@ mod tests {
     use crate::image::GrayImage;
 
     #[test]
+    fn unclamped_taps_equal_the_clamped_ones_bit_for_bit() {
+        // The fast path (`decode::pixels_2x2`) against the clamping reference, on points
+        // inside, on and past every edge, and on NaN and huge coordinates, in an image
+        // whose stride is wider than its rows and whose last row is short of the stride.
+        let (w, h, stride) = (23usize, 11usize, 29usize);
+        let data: Vec<u8> = (0..stride * (h - 1) + w)
+            .map(|i| ((i * 7919) % 253) as u8)
+            .collect();
+        let v = ImageView::new(&data, w, h, stride).unwrap();
+        let mut seed = 5u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut pts: Vec<(f32, f32)> = (0..2000)
+            .map(|_| (next() * 26.0 - 1.5, next() * 14.0 - 1.5))
+            .collect();
+        for e in [0.0, 1e-3, 0.5, 1.0 - 1e-3, 1.0, 1.5] {
+            pts.extend([
+                ((w - 2) as f32 + e, 3.0),
+                (3.0, (h - 2) as f32 + e),
+                (-e, 2.0),
+                (2.0, -e),
+            ]);
+        }
+        pts.extend([
+            (f32::NAN, 1.0),
+            (1.0, f32::NAN),
+            (1e30, 2.0),
+            (2.0, f32::INFINITY),
+        ]);
+        let lut = &light_tables()[12];
+        for (x, y) in pts {
+            let (a, b) = (Tap::at(&v, x, y), Tap::at_clamped(&v, x, y));
+            assert_eq!(a.px, b.px, "{x} {y}");
+            assert_eq!(a.f.map(f32::to_bits), b.f.map(f32::to_bits), "{x} {y}");
+            // And the identity reading is table 0's, bit for bit.
+            assert_eq!(a.value().to_bits(), a.read(&light_tables()[0]).to_bits());
+            assert_eq!(a.read(lut).to_bits(), b.read(lut).to_bits());
+        }
+    }
+
+    #[test]
     fn recovers_the_edges_of_an_axis_aligned_dark_square() {
         // Dark square covering pixels 20..=59 in x and 30..=69 in y: edges at 19.5 / 59.5 and
         // 29.5 / 69.5 in pixel-centre coordinates.
