@@ -75,10 +75,11 @@ fn half_row_simd(r0: &[u8], r1: &[u8], o: &mut [u8]) -> usize {
 }
 
 /// Sixteen 2×2 means at a time of the row pair `r0`, `r1` into `o`: per row the even and
-/// odd bytes of 32 pixels as 16-bit lanes (mask, shift), summed, the other row added, + 2,
-/// >> 2, packed back to bytes (≤ 255, so the saturating pack is exact). Returns how many
-/// blocks it wrote (the largest multiple of 16 that `o`, `r0`, `r1` all hold). 1.4
-/// instructions per block instead of 7 for the SWAR loop (callgrind).
+/// odd bytes of 32 pixels as 16-bit lanes (mask, shift), summed, the other row added, plus 2,
+/// shifted right by 2, packed back to bytes (≤ 255, so the saturating pack is exact). Returns
+/// how many blocks it wrote (the largest multiple of 16 that `o`, `r0`, `r1` all hold). The
+/// whole decimation: 2.1 instructions per block instead of 7.3 with the SWAR loop alone
+/// (callgrind, 640x480 frames).
 #[cfg(target_arch = "x86_64")]
 fn half_row_sse2(r0: &[u8], r1: &[u8], o: &mut [u8]) -> usize {
     use std::arch::x86_64::*;
