@@ -25,7 +25,7 @@ fn half_with(img: ImageView<'_>, out: &mut Vec<u8>, simd: bool) -> (usize, usize
         out.clear();
         out.resize(w * h, 0);
     }
-    half_rows(img, out, w, 0);
+    half_rows(img, out, w, 0, simd);
     (w, h)
 }
 
@@ -41,13 +41,14 @@ pub fn half_par(img: ImageView<'_>, out: &mut Vec<u8>, pool: &rayon::ThreadPool)
     pool.install(|| {
         out.par_chunks_mut(rows * w.max(1))
             .enumerate()
-            .for_each(|(k, band)| half_rows(img, band, w, k * rows));
+            .for_each(|(k, band)| half_rows(img, band, w, k * rows, true));
     });
     (w, h)
 }
 
-/// Rows `y0..` of [`half`]'s output (`w` wide) into `out`, as many as it holds.
-fn half_rows(img: ImageView<'_>, out: &mut [u8], w: usize, y0: usize) {
+/// Rows `y0..` of [`half`]'s output (`w` wide) into `out`, as many as it holds (`simd`: see
+/// [`half_with`]).
+fn half_rows(img: ImageView<'_>, out: &mut [u8], w: usize, y0: usize, simd: bool) {
     const EVEN: u64 = 0x00ff_00ff_00ff_00ff;
     // Per 16-bit lane: the sum of the lane's two bytes (≤ 510).
     let pairs = |v: u64| (v & EVEN) + (v >> 8 & EVEN);
