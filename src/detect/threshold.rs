@@ -241,9 +241,10 @@ impl Threshold {
     }
 }
 
-/// Length of one band's window-extrema buffer: two padded rows and two rows.
+/// Length of one band's window-extrema buffer: four padded rows (column extrema, then the
+/// row extrema: ping-ponged by [`contrast_narrow`], one row each in [`contrast_row`]).
 fn ext_len(w: usize, r: usize) -> usize {
-    2 * (w + 2 * r) + 2 * w
+    4 * (w + 2 * r)
 }
 
 /// Box radius of a `win`-pixel window (even sizes behave as the next odd one below; ≤ 255).
@@ -333,7 +334,21 @@ fn rows(
         cols[r + w..].fill(end);
         let (row, o) = (img.row(y), &mut o[1..w + 1]);
         if let Some((q, ext)) = rel.as_mut() {
-            contrast_row(img, y, r, q, cols, sums, ext, o);
+            if w < LANES || !simd::AVAILABLE || q.rate_q > 256 {
+                contrast_row(img, y, r, q, cols, sums, ext, o);
+                continue;
+            }
+            match r {
+                0 => contrast_narrow::<0>(img, y, q, cols, ext, o),
+                1 => contrast_narrow::<1>(img, y, q, cols, ext, o),
+                2 => contrast_narrow::<2>(img, y, q, cols, ext, o),
+                3 => contrast_narrow::<3>(img, y, q, cols, ext, o),
+                4 => contrast_narrow::<4>(img, y, q, cols, ext, o),
+                5 => contrast_narrow::<5>(img, y, q, cols, ext, o),
+                6 => contrast_narrow::<6>(img, y, q, cols, ext, o),
+                7 => contrast_narrow::<7>(img, y, q, cols, ext, o),
+                _ => contrast_row(img, y, r, q, cols, sums, ext, o),
+            }
             continue;
         }
         match r {
@@ -368,28 +383,13 @@ fn contrast_row(
     ext: &mut [u8],
     out: &mut [u8],
 ) {
-    let (w, h) = (img.width(), img.height());
+    let w = img.width();
     let pw = w + 2 * r;
     let (vmin, rest) = ext[..ext_len(w, r)].split_at_mut(pw);
     let (vmax, rest) = rest.split_at_mut(pw);
-    let (hmin, hmax) = rest.split_at_mut(w);
-    // Rows outside the image repeat the edge row: they change no extremum.
-    let (top, bot) = (y.saturating_sub(r), (y + r).min(h - 1));
-    vmin[r..r + w].copy_from_slice(img.row(top));
-    vmax[r..r + w].copy_from_slice(img.row(top));
-    for yy in top + 1..=bot {
-        let src = img.row(yy);
-        for ((lo, hi), &p) in vmin[r..r + w].iter_mut().zip(&mut vmax[r..r + w]).zip(src) {
-            *lo = (*lo).min(p);
-            *hi = (*hi).max(p);
-        }
-    }
-    let (a, b) = (vmin[r], vmin[r + w - 1]);
-    vmin[..r].fill(a);
-    vmin[r + w..].fill(b);
-    let (a, b) = (vmax[r], vmax[r + w - 1]);
-    vmax[..r].fill(a);
-    vmax[r + w..].fill(b);
+    let (hmin, rest) = rest.split_at_mut(w);
+    let hmax = &mut rest[..w];
+    column_extrema(img, y, r, vmin, vmax);
     hmin.copy_from_slice(&vmin[..w]);
     hmax.copy_from_slice(&vmax[..w]);
     let sums = &mut sums[..w];
@@ -415,6 +415,100 @@ fn contrast_row(
     for x in 0..w {
         let c = q.at(hmax[x] - hmin[x]);
         out[x] = ((row[x] as u32 + c) * area <= sums[x] + half) as u8;
+    }
+}
+
+/// The extrema of each column over the rows of row `y`'s window (`vmin`, `vmax`: `w + 2r`
+/// entries, the image's columns at `r..r + w`, padded by `r` replicated ones on each side).
+#[inline(always)]
+fn column_extrema(img: ImageView<'_>, y: usize, r: usize, vmin: &mut [u8], vmax: &mut [u8]) {
+    let (w, h) = (img.width(), img.height());
+    // Rows outside the image repeat the edge row: they change no extremum.
+    let (top, bot) = (y.saturating_sub(r), (y + r).min(h - 1));
+    let (lo, hi) = (&mut vmin[r..r + w], &mut vmax[r..r + w]);
+    lo.copy_from_slice(img.row(top));
+    hi.copy_from_slice(img.row(top));
+    for yy in top + 1..=bot {
+        let src = &img.row(yy)[..w];
+        for ((lo, hi), &p) in lo.iter_mut().zip(hi.iter_mut()).zip(src) {
+            *lo = (*lo).min(p);
+            *hi = (*hi).max(p);
+        }
+    }
+    let (a, b) = (vmin[r], vmin[r + w - 1]);
+    vmin[..r].fill(a);
+    vmin[r + w..].fill(b);
+    let (a, b) = (vmax[r], vmax[r + w - 1]);
+    vmax[..r].fill(a);
+    vmax[r + w..].fill(b);
+}
+
+/// [`contrast_row`] for windows up to 15 px and rates up to 1, where every quantity of the
+/// compare fits `u16` lanes (box sums < 2^16, `range · rate_q + 255 ≤ 255 · 256 + 255`,
+/// `C · area ≤ 255 · 225`): the same result, computed for 16 or 32 pixels per instruction
+/// ([`simd::contrast_block`], [`simd::contrast_avx2`]). The row extrema are built by doubling
+/// instead of `2r` shifted passes: after `⌊log2(2r + 1)⌋` passes `m[i]` is the extremum of
+/// `p` consecutive column extrema (`p` the largest power of two ≤ `2r + 1`), and the window's
+/// is that of `m[x]` and `m[x + 2r + 1 − p]`. `rows` takes this path for the default
+/// windows (5 at full resolution, 11 at half), which is what makes the relative constant cheap
+/// enough to be on by default.
+#[inline(always)]
+fn contrast_narrow<const R: usize>(
+    img: ImageView<'_>,
+    y: usize,
+    q: &Relative,
+    cols: &[u16],
+    ext: &mut [u8],
+    out: &mut [u8],
+) {
+    let w = img.width();
+    let pw = w + 2 * R;
+    let (vmin, rest) = ext[..4 * pw].split_at_mut(pw);
+    let (vmax, rest) = rest.split_at_mut(pw);
+    let (tmin, tmax) = rest.split_at_mut(pw);
+    let tmax = &mut tmax[..pw];
+    column_extrema(img, y, R, vmin, vmax);
+    let n = 2 * R + 1;
+    let (mut a_min, mut a_max, mut b_min, mut b_max) = (vmin, vmax, tmin, tmax);
+    let mut p = 1;
+    while 2 * p <= n {
+        // b[i] = extremum of a[i], a[i + p]: then b covers 2p columns.
+        let m = pw - p;
+        for ((d, &u), &v) in b_min[..m].iter_mut().zip(&a_min[..m]).zip(&a_min[p..]) {
+            *d = u.min(v);
+        }
+        for ((d, &u), &v) in b_max[..m].iter_mut().zip(&a_max[..m]).zip(&a_max[p..]) {
+            *d = u.max(v);
+        }
+        std::mem::swap(&mut a_min, &mut b_min);
+        std::mem::swap(&mut a_max, &mut b_max);
+        p *= 2;
+    }
+    let k = simd::RelLanes::new(R, q);
+    let shift = n - p;
+    let row = img.row(y);
+    #[cfg(target_arch = "x86_64")]
+    if w >= 2 * LANES && crate::cpu::x86_64_v3() {
+        // SAFETY: the CPU has AVX2.
+        unsafe { simd::contrast_avx2::<R>(cols, row, a_min, a_max, shift, k, out) };
+        return;
+    }
+    let mut x = 0;
+    loop {
+        let x0 = x.min(w - LANES);
+        simd::contrast_block::<R>(
+            &cols[x0..x0 + 2 * R + LANES],
+            &row[x0..x0 + LANES],
+            &a_min[x0..x0 + shift + LANES],
+            &a_max[x0..x0 + shift + LANES],
+            shift,
+            k,
+            &mut out[x0..x0 + LANES],
+        );
+        x += LANES;
+        if x >= w {
+            break;
+        }
     }
 }
 
@@ -592,6 +686,224 @@ mod simd {
 
     #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
     pub fn block<const R: usize>(_cols: &[u16], _row: &[u8], _k: [u16; 3], _out: &mut [u8]) {}
+
+    /// The relative constant's integers as `u16` lanes ([`super::Relative`] with
+    /// `rate_q ≤ 256`, the window's `area` and `half = (area − 1) / 2`).
+    #[derive(Clone, Copy, Debug)]
+    pub struct RelLanes {
+        pub area: u16,
+        pub half: u16,
+        pub rate_q: u16,
+        pub lo: u16,
+        pub hi: u16,
+        pub flat: u16,
+    }
+
+    impl RelLanes {
+        pub fn new(r: usize, q: &super::Relative) -> Self {
+            let area = ((2 * r + 1) * (2 * r + 1)) as u16;
+            Self {
+                area,
+                half: (area - 1) / 2,
+                rate_q: q.rate_q.min(256) as u16,
+                lo: q.lo as u16,
+                hi: q.hi as u16,
+                flat: q.flat as u16,
+            }
+        }
+    }
+
+    /// `out[i] = 1` when `(row[i] + C(range_i))·area ≤ Σ_{j ≤ 2R} cols[i + j] + half` for the
+    /// [`LANES`] pixels of the block, `range_i = max(mx[i], mx[i + shift]) − min(mn[i],
+    /// mn[i + shift])` and `C` as [`super::Relative::at`] (see [`super::contrast_narrow`]);
+    /// the left side saturates, which decides as the exact value does (the right side is below
+    /// 2^16). `cols` holds `2R + LANES` sums, `mn` and `mx` `shift + LANES` extrema.
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    pub fn contrast_block<const R: usize>(
+        cols: &[u16],
+        row: &[u8],
+        mn: &[u8],
+        mx: &[u8],
+        shift: usize,
+        k: RelLanes,
+        out: &mut [u8],
+    ) {
+        use std::arch::x86_64::*;
+        assert!(cols.len() >= 2 * R + LANES && row.len() >= LANES && out.len() >= LANES);
+        assert!(mn.len() >= shift + LANES && mx.len() >= shift + LANES);
+        // SAFETY: SSE2 is always available on x86_64; the loads read cols[j..j + 16] for
+        // j ≤ 2R, row[..16], mn/mx[..16] and [shift..shift + 16], the store writes out[..16],
+        // all in bounds by the asserts.
+        unsafe {
+            let c = cols.as_ptr();
+            let mut lo = _mm_loadu_si128(c as *const __m128i);
+            let mut hi = _mm_loadu_si128(c.add(8) as *const __m128i);
+            for j in 1..2 * R + 1 {
+                lo = _mm_add_epi16(lo, _mm_loadu_si128(c.add(j) as *const __m128i));
+                hi = _mm_add_epi16(hi, _mm_loadu_si128(c.add(j + 8) as *const __m128i));
+            }
+            let ld = |s: &[u8], at: usize| _mm_loadu_si128(s.as_ptr().add(at) as *const __m128i);
+            let vmn = _mm_min_epu8(ld(mn, 0), ld(mn, shift));
+            let vmx = _mm_max_epu8(ld(mx, 0), ld(mx, shift));
+            let range = _mm_subs_epu8(vmx, vmn);
+            let z = _mm_setzero_si128();
+            let px = ld(row, 0);
+            let set = |v: u16| _mm_set1_epi16(v as i16);
+            let (area, half, rate, clo, chi, flat) =
+                (set(k.area), set(k.half), set(k.rate_q), set(k.lo), set(k.hi), set(k.flat));
+            let round = set(255);
+            let dark = |p: __m128i, rg: __m128i, s: __m128i| {
+                // Every value here is ≤ 255 after the shift: signed min/max are exact.
+                let rel = _mm_srli_epi16::<8>(_mm_add_epi16(_mm_mullo_epi16(rg, rate), round));
+                let rel = _mm_min_epi16(_mm_max_epi16(rel, clo), chi);
+                let is_flat = _mm_cmplt_epi16(rg, flat);
+                let cc = _mm_or_si128(_mm_and_si128(is_flat, chi), _mm_andnot_si128(is_flat, rel));
+                let a = _mm_adds_epu16(_mm_mullo_epi16(p, area), _mm_mullo_epi16(cc, area));
+                let b = _mm_adds_epu16(s, half);
+                _mm_cmpeq_epi16(_mm_subs_epu16(a, b), z)
+            };
+            let dl = dark(_mm_unpacklo_epi8(px, z), _mm_unpacklo_epi8(range, z), lo);
+            let dh = dark(_mm_unpackhi_epi8(px, z), _mm_unpackhi_epi8(range, z), hi);
+            let res = _mm_and_si128(_mm_packs_epi16(dl, dh), _mm_set1_epi8(1));
+            _mm_storeu_si128(out.as_mut_ptr() as *mut __m128i, res);
+        }
+    }
+
+    /// [`contrast_block`] over a whole row, 32 pixels at a time with AVX2 (the last block
+    /// overlaps the one before); rows of at least 32 pixels. `cols` holds `w + 2R` sums, `mn`
+    /// and `mx` at least `w + shift` extrema.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    pub fn contrast_avx2<const R: usize>(
+        cols: &[u16],
+        row: &[u8],
+        mn: &[u8],
+        mx: &[u8],
+        shift: usize,
+        k: RelLanes,
+        out: &mut [u8],
+    ) {
+        use std::arch::x86_64::*;
+        const L: usize = 2 * LANES;
+        let w = row.len();
+        assert!(w >= L && out.len() >= w && cols.len() >= w + 2 * R);
+        assert!(mn.len() >= w + shift && mx.len() >= w + shift);
+        let set = |v: u16| _mm256_set1_epi16(v as i16);
+        let (area, half, rate, clo, chi, flat) =
+            (set(k.area), set(k.half), set(k.rate_q), set(k.lo), set(k.hi), set(k.flat));
+        let (z, one, round) = (_mm256_setzero_si256(), _mm256_set1_epi8(1), set(255));
+        let mut x = 0;
+        loop {
+            let x0 = x.min(w - L);
+            // SAFETY: the loads read cols[x0 + j..x0 + j + 32] for j ≤ 2R, row[x0..x0 + 32] and
+            // mn/mx[x0..x0 + 32], [x0 + shift..x0 + shift + 32], the store writes
+            // out[x0..x0 + 32]; x0 + 32 ≤ w, all in bounds by the asserts.
+            unsafe {
+                let c = cols.as_ptr().add(x0);
+                let mut lo = _mm256_loadu_si256(c as *const __m256i);
+                let mut hi = _mm256_loadu_si256(c.add(16) as *const __m256i);
+                for j in 1..2 * R + 1 {
+                    lo = _mm256_add_epi16(lo, _mm256_loadu_si256(c.add(j) as *const __m256i));
+                    hi = _mm256_add_epi16(hi, _mm256_loadu_si256(c.add(j + 16) as *const __m256i));
+                }
+                let ld = |s: &[u8], at: usize| {
+                    _mm256_loadu_si256(s.as_ptr().add(x0 + at) as *const __m256i)
+                };
+                let vmn = _mm256_min_epu8(ld(mn, 0), ld(mn, shift));
+                let vmx = _mm256_max_epu8(ld(mx, 0), ld(mx, shift));
+                let range = _mm256_subs_epu8(vmx, vmn);
+                let px = row.as_ptr().add(x0);
+                let pl = _mm256_cvtepu8_epi16(_mm_loadu_si128(px as *const __m128i));
+                let ph = _mm256_cvtepu8_epi16(_mm_loadu_si128(px.add(16) as *const __m128i));
+                let rl = _mm256_cvtepu8_epi16(_mm256_castsi256_si128(range));
+                let rh = _mm256_cvtepu8_epi16(_mm256_extracti128_si256::<1>(range));
+                let dark = |p: __m256i, rg: __m256i, s: __m256i| {
+                    let rel = _mm256_srli_epi16::<8>(_mm256_add_epi16(
+                        _mm256_mullo_epi16(rg, rate),
+                        round,
+                    ));
+                    let rel = _mm256_min_epi16(_mm256_max_epi16(rel, clo), chi);
+                    // range < flat (both ≤ 256: signed compare is exact).
+                    let is_flat = _mm256_cmpgt_epi16(flat, rg);
+                    let cc = _mm256_blendv_epi8(rel, chi, is_flat);
+                    let a = _mm256_adds_epu16(
+                        _mm256_mullo_epi16(p, area),
+                        _mm256_mullo_epi16(cc, area),
+                    );
+                    let b = _mm256_adds_epu16(s, half);
+                    _mm256_cmpeq_epi16(_mm256_subs_epu16(a, b), z)
+                };
+                // packs works per 128-bit lane: put the quarters back in order.
+                let packed = _mm256_packs_epi16(dark(pl, rl, lo), dark(ph, rh, hi));
+                let res = _mm256_and_si256(_mm256_permute4x64_epi64::<0b11_01_10_00>(packed), one);
+                _mm256_storeu_si256(out.as_mut_ptr().add(x0) as *mut __m256i, res);
+            }
+            x += L;
+            if x >= w {
+                break;
+            }
+        }
+    }
+
+    #[cfg(target_arch = "aarch64")]
+    #[inline(always)]
+    pub fn contrast_block<const R: usize>(
+        cols: &[u16],
+        row: &[u8],
+        mn: &[u8],
+        mx: &[u8],
+        shift: usize,
+        k: RelLanes,
+        out: &mut [u8],
+    ) {
+        use std::arch::aarch64::*;
+        assert!(cols.len() >= 2 * R + LANES && row.len() >= LANES && out.len() >= LANES);
+        assert!(mn.len() >= shift + LANES && mx.len() >= shift + LANES);
+        // SAFETY: NEON is part of the aarch64 baseline; the loads read cols[j..j + 16] for
+        // j ≤ 2R, row[..16], mn/mx[..16] and [shift..shift + 16], the store writes out[..16],
+        // all in bounds by the asserts.
+        unsafe {
+            let c = cols.as_ptr();
+            let mut lo = vld1q_u16(c);
+            let mut hi = vld1q_u16(c.add(8));
+            for j in 1..2 * R + 1 {
+                lo = vaddq_u16(lo, vld1q_u16(c.add(j)));
+                hi = vaddq_u16(hi, vld1q_u16(c.add(j + 8)));
+            }
+            let vmn = vminq_u8(vld1q_u8(mn.as_ptr()), vld1q_u8(mn.as_ptr().add(shift)));
+            let vmx = vmaxq_u8(vld1q_u8(mx.as_ptr()), vld1q_u8(mx.as_ptr().add(shift)));
+            let range = vsubq_u8(vmx, vmn);
+            let px = vld1q_u8(row.as_ptr());
+            let (area, half, rate) = (vdupq_n_u16(k.area), vdupq_n_u16(k.half), vdupq_n_u16(k.rate_q));
+            let (clo, chi, flat) = (vdupq_n_u16(k.lo), vdupq_n_u16(k.hi), vdupq_n_u16(k.flat));
+            let round = vdupq_n_u16(255);
+            let dark = |p: uint16x8_t, rg: uint16x8_t, s: uint16x8_t| {
+                let rel = vshrq_n_u16::<8>(vaddq_u16(vmulq_u16(rg, rate), round));
+                let rel = vminq_u16(vmaxq_u16(rel, clo), chi);
+                let cc = vbslq_u16(vcltq_u16(rg, flat), chi, rel);
+                let a = vqaddq_u16(vmulq_u16(p, area), vmulq_u16(cc, area));
+                vcleq_u16(a, vqaddq_u16(s, half))
+            };
+            let dl = dark(vmovl_u8(vget_low_u8(px)), vmovl_u8(vget_low_u8(range)), lo);
+            let dh = dark(vmovl_high_u8(px), vmovl_high_u8(range), hi);
+            let res = vandq_u8(vcombine_u8(vmovn_u16(dl), vmovn_u16(dh)), vdupq_n_u8(1));
+            vst1q_u8(out.as_mut_ptr(), res);
+        }
+    }
+
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    #[allow(clippy::too_many_arguments)]
+    pub fn contrast_block<const R: usize>(
+        _cols: &[u16],
+        _row: &[u8],
+        _mn: &[u8],
+        _mx: &[u8],
+        _shift: usize,
+        _k: RelLanes,
+        _out: &mut [u8],
+    ) {
+    }
 }
 
 /// Horizontal box of `win` column sums in `u32` (four interleaved running sums over the
@@ -817,6 +1129,51 @@ mod tests {
                     interior(&t.run_with(v, win, &c, None)),
                     naive(&img, win, 7.0)
                 );
+            }
+        }
+    }
+
+    /// The vectorised relative rows ([`contrast_narrow`]: SSE2 blocks for rows of 16–31 px,
+    /// AVX2 from 32 on this target's CPUs with it, NEON on aarch64) against the direct
+    /// definition, for every narrow radius, rows whose last block overlaps, the rate bound of
+    /// the `u16` lanes (1) and beyond it (the scalar row), flat ranges up to 256 and a minimum
+    /// above the constant.
+    #[test]
+    fn relative_simd_rows_equal_direct_definition() {
+        let mut seed = 41;
+        let mut t = Threshold::default();
+        for w in [16usize, 17, 31, 32, 33, 50, 64, 65, 97] {
+            let h = 7;
+            // Flat noise, a faint step and a strong one, so every branch of C(range) is taken.
+            let data: Vec<u8> = (0..w * h)
+                .map(|i| {
+                    let (x, n) = (i % w, lcg(&mut seed));
+                    match (x * 5 / w, n % 7) {
+                        (0, _) => 120 + n % 6,
+                        (1, _) => 150 + n % 30,
+                        (2, 0) => n,
+                        (2, _) => 200 + n % 20,
+                        _ => 30 + n % 60,
+                    }
+                })
+                .collect();
+            let img = GrayImage::from_vec(w, h, data).unwrap();
+            let v = img.view().unwrap();
+            for win in [1, 3, 5, 7, 9, 11, 13, 15] {
+                for (c, rate, min, flat) in [
+                    (7.0, 0.05, 2.0, 15.0),
+                    (7.0, 1.0, 0.0, 0.0),
+                    (255.0, 1.0, 0.0, 256.0),
+                    (7.0, 0.3, 9.0, 3.0),
+                    (20.5, 0.11, 1.5, 40.0),
+                    (0.0, 0.05, 0.0, 10.0),
+                    (7.0, 1.5, 2.0, 15.0),
+                ] {
+                    let c = Constant { c, rate, min, flat };
+                    let want = naive_relative(&img, win, &c);
+                    let got = interior(&t.run_with(v, win, &c, None));
+                    assert_eq!(got, want, "{w}x{h} win {win} {c:?}");
+                }
             }
         }
     }
