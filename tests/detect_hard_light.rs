@@ -1,9 +1,9 @@
 //! Recall under hard light and faint prints (issue 16, item 5), on renders with exact truth:
 //! cast shadows across the markers, glare, and prints with less than 40 grey levels between ink
-//! and paper. Shadows and glare: the defaults (local-level decoding); faint prints: the
-//! contrast-relative threshold constant (opt-in, `--thresh-contrast 0.05,2,15`). Each must find
-//! at least the floor below, which the detector before them (fixed constant, one threshold per
-//! candidate) does not reach, with no more detections that are not markers.
+//! and paper. Every condition runs the defaults (local-level decoding, the contrast-relative
+//! threshold constant); each must find at least the floor below, which the detector before them
+//! (fixed constant, one threshold per candidate) does not reach, with no more detections that
+//! are not markers. The truth is the render's own (ids and corners), not another detector.
 
 use markerloc::detect::{Detector, DetectorParams};
 use markerloc::dictionary::Dictionary;
@@ -70,16 +70,6 @@ fn before() -> DetectorParams {
     }
 }
 
-/// With the contrast-relative constant.
-fn relative() -> DetectorParams {
-    DetectorParams {
-        adaptive_thresh_contrast_rate: 0.05,
-        adaptive_thresh_constant_min: 2.0,
-        adaptive_thresh_flat_range: 15.0,
-        ..DetectorParams::default()
-    }
-}
-
 fn check(
     name: &str,
     floor: f64,
@@ -105,8 +95,9 @@ fn check(
 
 #[test]
 fn faint_prints() {
+    assert!(DetectorParams::default().adaptive_thresh_contrast_rate > 0.0);
     // 25–45 levels between ink and paper.
-    check("faint", FAINT_FLOOR, relative(), |s| {
+    check("faint", FAINT_FLOOR, DetectorParams::default(), |s| {
         let ink = 180 + (s % 4) as u8 * 5;
         options(s, HardLight::default(), [ink, 225])
     });

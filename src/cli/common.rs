@@ -35,8 +35,9 @@ pub struct DetectorArgs {
     #[arg(long, value_name = "GREY")]
     pub thresh_constant: Option<f64>,
     /// Lower the threshold constant where the local contrast is low: RATE × the grey-level range
-    /// of each pixel's window, clamped to MIN..--thresh-constant, except in windows flatter
-    /// than FLAT levels (noise), which keep --thresh-constant (RATE 0 = off).
+    /// of the 2×2 block means around each pixel (about its window), clamped to
+    /// MIN..--thresh-constant, except where that range is below FLAT levels (noise), which keep
+    /// --thresh-constant (default 0.05,2,15: faint prints and shadowed markers; RATE 0 = off).
     #[arg(long, value_name = "RATE,MIN,FLAT", value_parser = parse_triple)]
     pub thresh_contrast: Option<(f64, f64, f64)>,
     /// Read candidates that fail against one threshold again against local black/white

@@ -44,11 +44,17 @@ pub struct DetectorParams {
     /// A pixel is dark (candidate border) when it is at least this much below its local mean.
     pub adaptive_thresh_constant: f64,
     /// Lower the constant where the local contrast is low (faint prints, shadowed markers):
-    /// per pixel, `clamp(rate · (max − min over its window),
+    /// per pixel, `clamp(rate · (max − min of the 2×2 block means around it),
     /// adaptive_thresh_constant_min, adaptive_thresh_constant)` (see `threshold::Constant`).
-    /// 0 = the fixed constant everywhere (the default: measured on the 640x480 set, 0.05 with
-    /// min 2 and flat 15 costs about half the detection time again, the threshold stage
-    /// 0.14 → 0.61 ms; on `scripts/hard_light.py` it takes faint prints 0.640 → 0.950).
+    /// 0 = the fixed constant everywhere. Default 0.05 with min 2 and flat 15
+    /// (`scripts/hard_light.py --count 40`): faint prints 0.640 → 0.930 (OpenCV 0.775), shadows
+    /// 0.710 → 0.720, glare 0.880 → 0.890, no more false detections; the standard sets 0.988
+    /// (unchanged) and 0.960 → 0.965; about 19 % more detection time on the 640x480 set
+    /// (threshold 0.10 → 0.20 ms, border following +0.05 ms: `markerloc bench detect`, A/B).
+    /// Flat 10 finds 0.950 of the faint prints but costs border following another 0.1 ms.
+    /// A recording made before this was on by default has no such field and replays without
+    /// it (`#[serde(default)]` here: 0, off), as it was made.
+    #[serde(default)]
     pub adaptive_thresh_contrast_rate: f64,
     /// The least constant a low-contrast window gets (with `adaptive_thresh_contrast_rate`).
     pub adaptive_thresh_constant_min: f64,
@@ -183,7 +189,7 @@ impl Default for DetectorParams {
             adaptive_thresh_win_size_max: 21,
             adaptive_thresh_win_size_step: 16,
             adaptive_thresh_constant: 7.0,
-            adaptive_thresh_contrast_rate: 0.0,
+            adaptive_thresh_contrast_rate: 0.05,
             adaptive_thresh_constant_min: 2.0,
             adaptive_thresh_flat_range: 15.0,
             half_resolution_min_window: 15,
@@ -406,16 +412,18 @@ mod tests {
     }
 
     #[test]
-    fn a_setup_recorded_before_the_new_decode_and_ruler_stages_replays_without_them() {
+    fn a_setup_recorded_before_the_new_decode_threshold_and_ruler_stages_replays_without_them() {
         let live = DetectorParams::default();
         assert!(live.edge_ruler && live.decode_sharpening > 0.0);
         assert!(live.local_levels_min_clearance > 0.0);
-        // An older recording's detector: every field it knew, none of the three.
+        assert!(live.adaptive_thresh_contrast_rate > 0.0);
+        // An older recording's detector: every field it knew, none of the four.
         let mut old = serde_json::to_value(&live).unwrap();
         for k in [
             "edge_ruler",
             "decode_sharpening",
             "local_levels_min_clearance",
+            "adaptive_thresh_contrast_rate",
         ] {
             old.as_object_mut().unwrap().remove(k);
         }
@@ -423,6 +431,7 @@ mod tests {
         assert!(!old.edge_ruler);
         assert_eq!(old.decode_sharpening, 0.0);
         assert_eq!(old.local_levels_min_clearance, 0.0);
+        assert_eq!(old.adaptive_thresh_contrast_rate, 0.0);
         let back: DetectorParams =
             serde_json::from_str(&serde_json::to_string(&live).unwrap()).unwrap();
         assert_eq!(back, live);

@@ -38,12 +38,21 @@ const MAX_BANDS: usize = 16;
 /// shadows' edges, dark clutter), where it merges the marker's contour with its surroundings
 /// (`scripts/hard_light.py`: `--thresh-constant 4` faint print 0.640 → 0.855 but shadows
 /// 0.685 → 0.625). Relative: each pixel's constant is `clamp(⌈rate · (max − min)⌉, ⌈min⌉, ⌈c⌉)`
-/// with the max and min over the pixel's own window, so a window that sees a strong edge keeps
-/// `c` and only one whose whole content is low in contrast gets a lower constant; a window
-/// below `flat` (noise) keeps `c` too. It has to be
-/// the window itself: tiles of 16–32 px (AprilTag's tile extrema) almost always reach the edge
-/// of the sheet a marker is printed on (one cell of quiet zone away) and keep `c`, which was
-/// measured to change nothing on the faint prints.
+/// with the max and min of the 2×2 block means around it, so a neighbourhood that holds a
+/// strong edge keeps `c` and only one whose whole content is low in contrast gets a lower
+/// constant; a range below `flat` (noise) keeps `c` too.
+///
+/// The neighbourhood is the pixel's 2×2 block and the blocks within `k = ⌈r / 2⌉` of it
+/// (`r` the window's radius: 3×3 blocks, 6×6 px, for the 5 px window), about the window
+/// itself. It has to be that small: tiles of 16–32 px (AprilTag's tile extrema) almost always
+/// reach the edge of the sheet a marker is printed on (one cell of quiet zone away) and keep
+/// `c`, which was measured to change nothing on the faint prints. Block means rather than
+/// pixels: a pixel's noise alone gives a 5×5 window of raw pixels a range of about 4σ (20
+/// levels at σ 5), above any `flat` that still lets faint prints through, and the low
+/// constant then turned much of every noisy surface into dark specks (border following 1.7×
+/// as long on the 640x480 set); the means halve the noise and keep the step between cells of
+/// 2 px and more. And one constant per block, computed once per two rows on a quarter of the
+/// pixels, is what makes it cheap enough to be on by default (`markerloc bench detect`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Constant {
     /// The constant where the contrast is high (and everywhere when `rate` is 0).
@@ -241,10 +250,12 @@ impl Threshold {
     }
 }
 
-/// Length of one band's window-extrema buffer: four padded rows (column extrema, then the
-/// row extrema: ping-ponged by [`contrast_narrow`], one row each in [`contrast_row`]).
+/// Length of one band's block-contrast buffer (`k = ⌈r / 2⌉`, `w/2 + 2k` per block row): the
+/// block extrema and their doubling ([`block_constants`]; block means and constants in
+/// [`contrast_row`]), a row of column means, and the ring of `2k + 1` block-mean rows.
 fn ext_len(w: usize, r: usize) -> usize {
-    4 * (w + 2 * r)
+    let k = r.div_ceil(2);
+    (2 * k + 5) * (w.div_ceil(2) + 2 * k) + w
 }
 
 /// Box radius of a `win`-pixel window (even sizes behave as the next odd one below; ≤ 255).
@@ -334,20 +345,23 @@ fn rows(
         cols[r + w..].fill(end);
         let (row, o) = (img.row(y), &mut o[1..w + 1]);
         if let Some((q, ext)) = rel.as_mut() {
-            if w < LANES || !simd::AVAILABLE || q.rate_q > 256 {
+            if w < LANES || !simd::AVAILABLE || q.rate_q > 256 || r > MAX_R16 {
                 contrast_row(img, y, r, q, cols, sums, ext, o);
                 continue;
             }
+            if dy == 0 || y % 2 == 0 {
+                block_constants(img, y, r, q, ext, sums, dy == 0);
+            }
+            let kk = pairs_as_u16(sums);
             match r {
-                0 => contrast_narrow::<0>(img, y, q, cols, ext, o),
-                1 => contrast_narrow::<1>(img, y, q, cols, ext, o),
-                2 => contrast_narrow::<2>(img, y, q, cols, ext, o),
-                3 => contrast_narrow::<3>(img, y, q, cols, ext, o),
-                4 => contrast_narrow::<4>(img, y, q, cols, ext, o),
-                5 => contrast_narrow::<5>(img, y, q, cols, ext, o),
-                6 => contrast_narrow::<6>(img, y, q, cols, ext, o),
-                7 => contrast_narrow::<7>(img, y, q, cols, ext, o),
-                _ => contrast_row(img, y, r, q, cols, sums, ext, o),
+                0 => contrast_narrow::<0>(cols, row, kk, o),
+                1 => contrast_narrow::<1>(cols, row, kk, o),
+                2 => contrast_narrow::<2>(cols, row, kk, o),
+                3 => contrast_narrow::<3>(cols, row, kk, o),
+                4 => contrast_narrow::<4>(cols, row, kk, o),
+                5 => contrast_narrow::<5>(cols, row, kk, o),
+                6 => contrast_narrow::<6>(cols, row, kk, o),
+                _ => contrast_narrow::<7>(cols, row, kk, o),
             }
             continue;
         }
@@ -366,11 +380,12 @@ fn rows(
 }
 }
 
-/// One output row with a relative constant ([`Constant`]): the extrema of every pixel's
-/// window (column extrema over the window's rows, then row extrema over its columns, both
-/// element-wise over whole rows so they vectorise), the box sums from the column sums, then
-/// `dark ⇔ (p + C(range))·area ≤ sum + (area − 1)/2` (`p ≤ round(mean) − C`, as the fixed
-/// constant's compare) in `u32`.
+/// One output row with a relative constant ([`Constant`]), the scalar reference of
+/// [`block_constants`] + [`contrast_narrow`] (and the path of wide windows, rows under 16 px
+/// and rates above 1): each block's constant from the extrema of the block means around it
+/// ([`Constant`]: blocks `bx − k..=bx + k` of block rows `by − k..=by + k`, `k = ⌈r / 2⌉`,
+/// clamped), the box sums from the column sums, then `dark ⇔ (p + C)·area ≤ sum + (area − 1)/2`
+/// (`p ≤ round(mean) − C`, as the fixed constant's compare) in `u32`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn contrast_row(
@@ -384,25 +399,33 @@ fn contrast_row(
     out: &mut [u8],
 ) {
     let w = img.width();
-    let pw = w + 2 * r;
-    let (vmin, rest) = ext[..ext_len(w, r)].split_at_mut(pw);
-    let (vmax, rest) = rest.split_at_mut(pw);
-    let (hmin, rest) = rest.split_at_mut(w);
-    let hmax = &mut rest[..w];
-    column_extrema(img, y, r, vmin, vmax);
-    hmin.copy_from_slice(&vmin[..w]);
-    hmax.copy_from_slice(&vmax[..w]);
+    let (k, nb) = (r.div_ceil(2), w.div_ceil(2));
+    let pb = nb + 2 * k;
+    let (vmin, rest) = ext[..ext_len(w, r)].split_at_mut(pb);
+    let (vmax, rest) = rest.split_at_mut(pb);
+    let (means, rest) = rest.split_at_mut(pb);
+    let (cb, rest) = rest.split_at_mut(pb);
+    let tmp = &mut rest[..w];
+    let by = (y / 2) as isize;
+    vmin.fill(255);
+    vmax.fill(0);
+    for b in by - k as isize..=by + k as isize {
+        block_mean_row(img, b, k, tmp, means);
+        for ((lo, hi), &m) in vmin.iter_mut().zip(vmax.iter_mut()).zip(means.iter()) {
+            *lo = (*lo).min(m);
+            *hi = (*hi).max(m);
+        }
+    }
+    for bx in 0..nb {
+        let lo = vmin[bx..=bx + 2 * k].iter().min().copied().unwrap_or(0);
+        let hi = vmax[bx..=bx + 2 * k].iter().max().copied().unwrap_or(0);
+        cb[bx] = q.at(hi.saturating_sub(lo)) as u8;
+    }
     let sums = &mut sums[..w];
     for (s, &c) in sums.iter_mut().zip(&cols[..w]) {
         *s = c as u32;
     }
     for j in 1..2 * r + 1 {
-        for (lo, &v) in hmin.iter_mut().zip(&vmin[j..j + w]) {
-            *lo = (*lo).min(v);
-        }
-        for (hi, &v) in hmax.iter_mut().zip(&vmax[j..j + w]) {
-            *hi = (*hi).max(v);
-        }
         for (s, &c) in sums.iter_mut().zip(&cols[j..j + w]) {
             *s += c as u32;
         }
@@ -410,70 +433,115 @@ fn contrast_row(
     let area = ((2 * r + 1) * (2 * r + 1)) as u32;
     let half = (area - 1) / 2;
     let row = img.row(y);
-    // Indexed over equal-length slices so that LLVM vectorises it.
-    let (out, row, hmin, hmax) = (&mut out[..w], &row[..w], &hmin[..w], &hmax[..w]);
     for x in 0..w {
-        let c = q.at(hmax[x] - hmin[x]);
+        let c = cb[x / 2] as u32;
         out[x] = ((row[x] as u32 + c) * area <= sums[x] + half) as u8;
     }
 }
 
-/// The extrema of each column over the rows of row `y`'s window (`vmin`, `vmax`: `w + 2r`
-/// entries, the image's columns at `r..r + w`, padded by `r` replicated ones on each side).
+/// The means of the 2×2 blocks of block row `b` (image rows `2b`, `2b + 1`; rows and columns
+/// clamped to the image) into `dst[k + bx]`, padded by `k` replicated blocks on each side
+/// (`w/2 + 2k` entries, odd widths rounded up). A block mean is `avg(avg(a, c), avg(b, d))`,
+/// column by column first, with `avg(u, v) = (u + v + 1) >> 1` (the vector instruction's
+/// rounding). `tmp` holds `w` column means.
 #[inline(always)]
-fn column_extrema(img: ImageView<'_>, y: usize, r: usize, vmin: &mut [u8], vmax: &mut [u8]) {
+fn block_mean_row(img: ImageView<'_>, b: isize, k: usize, tmp: &mut [u8], dst: &mut [u8]) {
     let (w, h) = (img.width(), img.height());
-    // Rows outside the image repeat the edge row: they change no extremum.
-    let (top, bot) = (y.saturating_sub(r), (y + r).min(h - 1));
-    let (lo, hi) = (&mut vmin[r..r + w], &mut vmax[r..r + w]);
-    lo.copy_from_slice(img.row(top));
-    hi.copy_from_slice(img.row(top));
-    for yy in top + 1..=bot {
-        let src = &img.row(yy)[..w];
-        for ((lo, hi), &p) in lo.iter_mut().zip(hi.iter_mut()).zip(src) {
-            *lo = (*lo).min(p);
-            *hi = (*hi).max(p);
+    let nb = w.div_ceil(2);
+    let avg = |u: u8, v: u8| ((u as u16 + v as u16 + 1) >> 1) as u8;
+    let y = 2 * b.clamp(0, h.div_ceil(2) as isize - 1) as usize;
+    let (r0, r1) = (&img.row(y)[..w], &img.row((y + 1).min(h - 1))[..w]);
+    let tmp = &mut tmp[..w];
+    for ((t, &u), &v) in tmp.iter_mut().zip(r0).zip(r1) {
+        *t = avg(u, v);
+    }
+    let d = &mut dst[k..k + nb];
+    if !simd::pair_means(tmp, d) {
+        for (d, pair) in d.iter_mut().zip(tmp.chunks_exact(2)) {
+            *d = avg(pair[0], pair[1]);
         }
     }
-    let (a, b) = (vmin[r], vmin[r + w - 1]);
-    vmin[..r].fill(a);
-    vmin[r + w..].fill(b);
-    let (a, b) = (vmax[r], vmax[r + w - 1]);
-    vmax[..r].fill(a);
-    vmax[r + w..].fill(b);
+    if w % 2 == 1 {
+        d[nb - 1] = tmp[w - 1];
+    }
+    let (first, last) = (dst[k], dst[k + nb - 1]);
+    dst[..k].fill(first);
+    dst[k + nb..nb + 2 * k].fill(last);
 }
 
-/// [`contrast_row`] for windows up to 15 px and rates up to 1, where every quantity of the
-/// compare fits `u16` lanes (box sums < 2^16, `range · rate_q + 255 ≤ 255 · 256 + 255`,
-/// `C · area ≤ 255 · 225`): the same result, computed for 16 or 32 pixels per instruction
-/// ([`simd::contrast_block`], [`simd::contrast_avx2`]). The row extrema are built by doubling
-/// instead of `2r` shifted passes: after `⌊log2(2r + 1)⌋` passes `m[i]` is the extremum of
-/// `p` consecutive column extrema (`p` the largest power of two ≤ `2r + 1`), and the window's
-/// is that of `m[x]` and `m[x + 2r + 1 − p]`. `rows` takes this path for the default
-/// windows (5 at full resolution, 11 at half), which is what makes the relative constant cheap
-/// enough to be on by default.
+/// The relative constant's per-pixel term `C · area` for block row `y / 2` into `kk` (`u16`
+/// pairs: entry `bx` holds it for pixels `2bx` and `2bx + 1`), for [`contrast_narrow`]; the
+/// same constants as [`contrast_row`]. The block means of the `2k + 1` block rows around it are
+/// kept in a ring (slot `b mod (2k + 1)`): on a new block row only the one that entered is
+/// computed (all of them when `fresh`, a band's first row). The block extrema along a row are
+/// built by doubling: after `⌊log2(2k + 1)⌋` passes `m[i]` is the extremum of `p` blocks (`p`
+/// the largest power of two ≤ `2k + 1`), and the window's is that of `m[bx]` and
+/// `m[bx + 2k + 1 − p]`. Called on even rows and a band's first; odd rows reuse `kk`.
 #[inline(always)]
-fn contrast_narrow<const R: usize>(
+fn block_constants(
     img: ImageView<'_>,
     y: usize,
+    r: usize,
     q: &Relative,
-    cols: &[u16],
     ext: &mut [u8],
-    out: &mut [u8],
+    kk: &mut [u32],
+    fresh: bool,
 ) {
     let w = img.width();
-    let pw = w + 2 * R;
-    let (vmin, rest) = ext[..4 * pw].split_at_mut(pw);
-    let (vmax, rest) = rest.split_at_mut(pw);
-    let (tmin, tmax) = rest.split_at_mut(pw);
-    let tmax = &mut tmax[..pw];
-    column_extrema(img, y, R, vmin, vmax);
-    let n = 2 * R + 1;
+    let (k, nb) = (r.div_ceil(2), w.div_ceil(2));
+    let (pb, n) = (nb + 2 * k, 2 * k + 1);
+    let (vmin, rest) = ext[..ext_len(w, r)].split_at_mut(pb);
+    let (vmax, rest) = rest.split_at_mut(pb);
+    let (tmin, rest) = rest.split_at_mut(pb);
+    let (tmax, rest) = rest.split_at_mut(pb);
+    let (tmp, ring) = rest.split_at_mut(w);
+    let by = (y / 2) as isize;
+    let slot = |b: isize| b.rem_euclid(n as isize) as usize * pb;
+    let first = if fresh { by - k as isize } else { by + k as isize };
+    for b in first..=by + k as isize {
+        let at = slot(b);
+        block_mean_row(img, b, k, tmp, &mut ring[at..at + pb]);
+    }
+    // Column extrema over the ring, 32 columns at a time kept in registers.
+    const B: usize = 32;
+    if pb < B {
+        vmin.copy_from_slice(&ring[..pb]);
+        vmax.copy_from_slice(&ring[..pb]);
+        for j in 1..n {
+            let src = &ring[j * pb..(j + 1) * pb];
+            for ((l, h), &v) in vmin.iter_mut().zip(vmax.iter_mut()).zip(src) {
+                *l = (*l).min(v);
+                *h = (*h).max(v);
+            }
+        }
+    } else {
+        let mut x = 0;
+        loop {
+            // The last block overlaps the one before.
+            let x0 = x.min(pb - B);
+            let mut lo = [0u8; B];
+            lo.copy_from_slice(&ring[x0..x0 + B]);
+            let mut hi = lo;
+            for j in 1..n {
+                let src = &ring[j * pb + x0..j * pb + x0 + B];
+                for i in 0..B {
+                    lo[i] = lo[i].min(src[i]);
+                    hi[i] = hi[i].max(src[i]);
+                }
+            }
+            vmin[x0..x0 + B].copy_from_slice(&lo);
+            vmax[x0..x0 + B].copy_from_slice(&hi);
+            x += B;
+            if x >= pb {
+                break;
+            }
+        }
+    }
     let (mut a_min, mut a_max, mut b_min, mut b_max) = (vmin, vmax, tmin, tmax);
     let mut p = 1;
     while 2 * p <= n {
-        // b[i] = extremum of a[i], a[i + p]: then b covers 2p columns.
-        let m = pw - p;
+        // b[i] = extremum of a[i], a[i + p]: then b covers 2p blocks (valid below pb − 2p + 1).
+        let m = pb + 1 - 2 * p;
         for ((d, &u), &v) in b_min[..m].iter_mut().zip(&a_min[..m]).zip(&a_min[p..]) {
             *d = u.min(v);
         }
@@ -484,13 +552,37 @@ fn contrast_narrow<const R: usize>(
         std::mem::swap(&mut a_max, &mut b_max);
         p *= 2;
     }
-    let k = simd::RelLanes::new(R, q);
     let shift = n - p;
-    let row = img.row(y);
+    // [`Relative::at`] in `u16` (so that it vectorises): `range · rate_q + 255 ≤ 255 · 256 +
+    // 255` with `rate_q ≤ 256` (this path's condition), and `C · area ≤ 255 · 225`.
+    let area = ((2 * r + 1) * (2 * r + 1)) as u16;
+    let (rate, clo, chi, flat) = (q.rate_q as u16, q.lo as u16, q.hi as u16, q.flat as u16);
+    let (lo1, lo2) = (&a_min[..nb], &a_min[shift..shift + nb]);
+    let (hi1, hi2) = (&a_max[..nb], &a_max[shift..shift + nb]);
+    let kk = &mut kk[..nb];
+    for i in 0..nb {
+        let range = (hi1[i].max(hi2[i]) - lo1[i].min(lo2[i])) as u16;
+        let rel = ((range * rate + 255) >> 8).max(clo).min(chi);
+        let c = if range < flat { chi } else { rel };
+        // Both halves of the pair: pixels 2i and 2i + 1.
+        kk[i] = (c * area) as u32 * 0x1_0001;
+    }
+}
+
+/// [`contrast_row`] for windows up to 15 px, with the per-pixel terms `kk` from
+/// [`block_constants`]: `dark ⇔ p·area ⊕ kk ≤ sum + half` in `u16` lanes (`⊕` saturating,
+/// which decides as the exact value does: the right side stays below 2^16), 16 or 32 pixels
+/// per instruction ([`simd::contrast_block`], [`simd::contrast_avx2`]). Rows of at least
+/// [`LANES`] pixels.
+#[inline(always)]
+fn contrast_narrow<const R: usize>(cols: &[u16], row: &[u8], kk: &[u16], out: &mut [u8]) {
+    let w = row.len();
+    let area = ((2 * R + 1) * (2 * R + 1)) as u16;
+    let k = [area, (area - 1) / 2];
     #[cfg(target_arch = "x86_64")]
     if w >= 2 * LANES && crate::cpu::x86_64_v3() {
         // SAFETY: the CPU has AVX2.
-        unsafe { simd::contrast_avx2::<R>(cols, row, a_min, a_max, shift, k, out) };
+        unsafe { simd::contrast_avx2::<R>(cols, row, kk, k, out) };
         return;
     }
     let mut x = 0;
@@ -499,9 +591,7 @@ fn contrast_narrow<const R: usize>(
         simd::contrast_block::<R>(
             &cols[x0..x0 + 2 * R + LANES],
             &row[x0..x0 + LANES],
-            &a_min[x0..x0 + shift + LANES],
-            &a_max[x0..x0 + shift + LANES],
-            shift,
+            &kk[x0..x0 + LANES],
             k,
             &mut out[x0..x0 + LANES],
         );
@@ -510,6 +600,15 @@ fn contrast_narrow<const R: usize>(
             break;
         }
     }
+}
+
+/// The `u16` view of [`block_constants`]' pairs (entry `x` is pixel `x`'s term).
+#[inline(always)]
+fn pairs_as_u16(kk: &[u32]) -> &[u16] {
+    // SAFETY: the same memory as `kk`, `2 · len` u16 (u16's alignment divides u32's, every bit
+    // pattern is a valid u16, and the borrow keeps `kk` alive and unchanged). Both halves of
+    // each pair hold the same value, so the byte order does not matter.
+    unsafe { std::slice::from_raw_parts(kk.as_ptr() as *const u16, 2 * kk.len()) }
 }
 
 /// Move the column sums down one row: `cols[x] += enter[x] − leave[x]` (exact: every
@@ -687,54 +786,84 @@ mod simd {
     #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
     pub fn block<const R: usize>(_cols: &[u16], _row: &[u8], _k: [u16; 3], _out: &mut [u8]) {}
 
-    /// The relative constant's integers as `u16` lanes ([`super::Relative`] with
-    /// `rate_q ≤ 256`, the window's `area` and `half = (area − 1) / 2`).
-    #[derive(Clone, Copy, Debug)]
-    pub struct RelLanes {
-        pub area: u16,
-        pub half: u16,
-        pub rate_q: u16,
-        pub lo: u16,
-        pub hi: u16,
-        pub flat: u16,
+    /// `d[i] = avg(t[2i], t[2i + 1])` (`avg(u, v) = (u + v + 1) >> 1`) for the `t.len() / 2`
+    /// pairs, 16 at a time (LLVM leaves this stride-2 loop scalar); the last 16 overlap the
+    /// ones before. Returns false, writing nothing, for fewer than 16 pairs or without SIMD.
+    #[inline(always)]
+    pub fn pair_means(t: &[u8], d: &mut [u8]) -> bool {
+        let n = (t.len() / 2).min(d.len());
+        if n < LANES_OR_MAX {
+            return false;
+        }
+        let mut i = 0;
+        loop {
+            let i0 = i.min(n - 16);
+            pair_block(&t[2 * i0..2 * i0 + 32], &mut d[i0..i0 + 16]);
+            i += 16;
+            if i >= n {
+                break;
+            }
+        }
+        true
     }
 
-    impl RelLanes {
-        pub fn new(r: usize, q: &super::Relative) -> Self {
-            let area = ((2 * r + 1) * (2 * r + 1)) as u16;
-            Self {
-                area,
-                half: (area - 1) / 2,
-                rate_q: q.rate_q.min(256) as u16,
-                lo: q.lo as u16,
-                hi: q.hi as u16,
-                flat: q.flat as u16,
-            }
+    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+    const LANES_OR_MAX: usize = 16;
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    const LANES_OR_MAX: usize = usize::MAX;
+
+    /// One block of [`pair_means`]: 32 bytes in, 16 means out.
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    fn pair_block(t: &[u8], d: &mut [u8]) {
+        use std::arch::x86_64::*;
+        assert!(t.len() >= 32 && d.len() >= 16);
+        // SAFETY: SSE2 is always available on x86_64; the loads read t[..32], the store writes
+        // d[..16], in bounds by the assert.
+        unsafe {
+            let mask = _mm_set1_epi16(0xff);
+            // Each 16-bit lane holds a pair (even byte low): average it with its high byte.
+            let m = |x: __m128i| _mm_and_si128(_mm_avg_epu8(x, _mm_srli_epi16::<8>(x)), mask);
+            let a = _mm_loadu_si128(t.as_ptr() as *const __m128i);
+            let b = _mm_loadu_si128(t.as_ptr().add(16) as *const __m128i);
+            _mm_storeu_si128(d.as_mut_ptr() as *mut __m128i, _mm_packus_epi16(m(a), m(b)));
         }
     }
 
-    /// `out[i] = 1` when `(row[i] + C(range_i))·area ≤ Σ_{j ≤ 2R} cols[i + j] + half` for the
-    /// [`LANES`] pixels of the block, `range_i = max(mx[i], mx[i + shift]) − min(mn[i],
-    /// mn[i + shift])` and `C` as [`super::Relative::at`] (see [`super::contrast_narrow`]);
-    /// the left side saturates, which decides as the exact value does (the right side is below
-    /// 2^16). `cols` holds `2R + LANES` sums, `mn` and `mx` `shift + LANES` extrema.
+    #[cfg(target_arch = "aarch64")]
+    #[inline(always)]
+    fn pair_block(t: &[u8], d: &mut [u8]) {
+        use std::arch::aarch64::*;
+        assert!(t.len() >= 32 && d.len() >= 16);
+        // SAFETY: NEON is part of the aarch64 baseline; the load reads t[..32] (deinterleaved
+        // into even and odd bytes), the store writes d[..16], in bounds by the assert.
+        unsafe {
+            let p = vld2q_u8(t.as_ptr());
+            vst1q_u8(d.as_mut_ptr(), vrhaddq_u8(p.0, p.1));
+        }
+    }
+
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    fn pair_block(_t: &[u8], _d: &mut [u8]) {}
+
+    /// `out[i] = 1` when `row[i]·area ⊕ kk[i] ≤ (Σ_{j ≤ 2R} cols[i + j]) + half` for the
+    /// [`LANES`] pixels of the block (`⊕` saturating; `k = [area, half]`, `cols` holds
+    /// `2R + LANES` sums, `kk` the relative constant's terms, see [`super::contrast_narrow`]).
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
     pub fn contrast_block<const R: usize>(
         cols: &[u16],
         row: &[u8],
-        mn: &[u8],
-        mx: &[u8],
-        shift: usize,
-        k: RelLanes,
+        kk: &[u16],
+        k: [u16; 2],
         out: &mut [u8],
     ) {
         use std::arch::x86_64::*;
         assert!(cols.len() >= 2 * R + LANES && row.len() >= LANES && out.len() >= LANES);
-        assert!(mn.len() >= shift + LANES && mx.len() >= shift + LANES);
+        assert!(kk.len() >= LANES);
         // SAFETY: SSE2 is always available on x86_64; the loads read cols[j..j + 16] for
-        // j ≤ 2R, row[..16], mn/mx[..16] and [shift..shift + 16], the store writes out[..16],
-        // all in bounds by the asserts.
+        // j ≤ 2R, row[..16] and kk[..16], the store writes out[..16], all in bounds by the
+        // asserts.
         unsafe {
             let c = cols.as_ptr();
             let mut lo = _mm_loadu_si128(c as *const __m128i);
@@ -743,62 +872,47 @@ mod simd {
                 lo = _mm_add_epi16(lo, _mm_loadu_si128(c.add(j) as *const __m128i));
                 hi = _mm_add_epi16(hi, _mm_loadu_si128(c.add(j + 8) as *const __m128i));
             }
-            let ld = |s: &[u8], at: usize| _mm_loadu_si128(s.as_ptr().add(at) as *const __m128i);
-            let vmn = _mm_min_epu8(ld(mn, 0), ld(mn, shift));
-            let vmx = _mm_max_epu8(ld(mx, 0), ld(mx, shift));
-            let range = _mm_subs_epu8(vmx, vmn);
+            let [area, half] = k.map(|v| _mm_set1_epi16(v as i16));
             let z = _mm_setzero_si128();
-            let px = ld(row, 0);
-            let set = |v: u16| _mm_set1_epi16(v as i16);
-            let (area, half, rate, clo, chi, flat) =
-                (set(k.area), set(k.half), set(k.rate_q), set(k.lo), set(k.hi), set(k.flat));
-            let round = set(255);
-            let dark = |p: __m128i, rg: __m128i, s: __m128i| {
-                // Every value here is ≤ 255 after the shift: signed min/max are exact.
-                let rel = _mm_srli_epi16::<8>(_mm_add_epi16(_mm_mullo_epi16(rg, rate), round));
-                let rel = _mm_min_epi16(_mm_max_epi16(rel, clo), chi);
-                let is_flat = _mm_cmplt_epi16(rg, flat);
-                let cc = _mm_or_si128(_mm_and_si128(is_flat, chi), _mm_andnot_si128(is_flat, rel));
-                let a = _mm_adds_epu16(_mm_mullo_epi16(p, area), _mm_mullo_epi16(cc, area));
+            let px = _mm_loadu_si128(row.as_ptr() as *const __m128i);
+            let kl = _mm_loadu_si128(kk.as_ptr() as *const __m128i);
+            let kh = _mm_loadu_si128(kk.as_ptr().add(8) as *const __m128i);
+            let dark = |p: __m128i, kv: __m128i, s: __m128i| {
+                let a = _mm_adds_epu16(_mm_mullo_epi16(p, area), kv);
                 let b = _mm_adds_epu16(s, half);
                 _mm_cmpeq_epi16(_mm_subs_epu16(a, b), z)
             };
-            let dl = dark(_mm_unpacklo_epi8(px, z), _mm_unpacklo_epi8(range, z), lo);
-            let dh = dark(_mm_unpackhi_epi8(px, z), _mm_unpackhi_epi8(range, z), hi);
+            let dl = dark(_mm_unpacklo_epi8(px, z), kl, lo);
+            let dh = dark(_mm_unpackhi_epi8(px, z), kh, hi);
             let res = _mm_and_si128(_mm_packs_epi16(dl, dh), _mm_set1_epi8(1));
             _mm_storeu_si128(out.as_mut_ptr() as *mut __m128i, res);
         }
     }
 
     /// [`contrast_block`] over a whole row, 32 pixels at a time with AVX2 (the last block
-    /// overlaps the one before); rows of at least 32 pixels. `cols` holds `w + 2R` sums, `mn`
-    /// and `mx` at least `w + shift` extrema.
+    /// overlaps the one before); rows of at least 32 pixels, `cols` of `w + 2R` sums, `kk` of
+    /// at least `w` terms.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     pub fn contrast_avx2<const R: usize>(
         cols: &[u16],
         row: &[u8],
-        mn: &[u8],
-        mx: &[u8],
-        shift: usize,
-        k: RelLanes,
+        kk: &[u16],
+        k: [u16; 2],
         out: &mut [u8],
     ) {
         use std::arch::x86_64::*;
         const L: usize = 2 * LANES;
         let w = row.len();
-        assert!(w >= L && out.len() >= w && cols.len() >= w + 2 * R);
-        assert!(mn.len() >= w + shift && mx.len() >= w + shift);
-        let set = |v: u16| _mm256_set1_epi16(v as i16);
-        let (area, half, rate, clo, chi, flat) =
-            (set(k.area), set(k.half), set(k.rate_q), set(k.lo), set(k.hi), set(k.flat));
-        let (z, one, round) = (_mm256_setzero_si256(), _mm256_set1_epi8(1), set(255));
+        assert!(w >= L && out.len() >= w && cols.len() >= w + 2 * R && kk.len() >= w);
+        let [area, half] = k.map(|v| _mm256_set1_epi16(v as i16));
+        let (z, one) = (_mm256_setzero_si256(), _mm256_set1_epi8(1));
         let mut x = 0;
         loop {
             let x0 = x.min(w - L);
             // SAFETY: the loads read cols[x0 + j..x0 + j + 32] for j ≤ 2R, row[x0..x0 + 32] and
-            // mn/mx[x0..x0 + 32], [x0 + shift..x0 + shift + 32], the store writes
-            // out[x0..x0 + 32]; x0 + 32 ≤ w, all in bounds by the asserts.
+            // kk[x0..x0 + 32], the store writes out[x0..x0 + 32]; x0 + 32 ≤ w, all in bounds
+            // by the assert.
             unsafe {
                 let c = cols.as_ptr().add(x0);
                 let mut lo = _mm256_loadu_si256(c as *const __m256i);
@@ -807,35 +921,19 @@ mod simd {
                     lo = _mm256_add_epi16(lo, _mm256_loadu_si256(c.add(j) as *const __m256i));
                     hi = _mm256_add_epi16(hi, _mm256_loadu_si256(c.add(j + 16) as *const __m256i));
                 }
-                let ld = |s: &[u8], at: usize| {
-                    _mm256_loadu_si256(s.as_ptr().add(x0 + at) as *const __m256i)
-                };
-                let vmn = _mm256_min_epu8(ld(mn, 0), ld(mn, shift));
-                let vmx = _mm256_max_epu8(ld(mx, 0), ld(mx, shift));
-                let range = _mm256_subs_epu8(vmx, vmn);
                 let px = row.as_ptr().add(x0);
                 let pl = _mm256_cvtepu8_epi16(_mm_loadu_si128(px as *const __m128i));
                 let ph = _mm256_cvtepu8_epi16(_mm_loadu_si128(px.add(16) as *const __m128i));
-                let rl = _mm256_cvtepu8_epi16(_mm256_castsi256_si128(range));
-                let rh = _mm256_cvtepu8_epi16(_mm256_extracti128_si256::<1>(range));
-                let dark = |p: __m256i, rg: __m256i, s: __m256i| {
-                    let rel = _mm256_srli_epi16::<8>(_mm256_add_epi16(
-                        _mm256_mullo_epi16(rg, rate),
-                        round,
-                    ));
-                    let rel = _mm256_min_epi16(_mm256_max_epi16(rel, clo), chi);
-                    // range < flat (both ≤ 256: signed compare is exact).
-                    let is_flat = _mm256_cmpgt_epi16(flat, rg);
-                    let cc = _mm256_blendv_epi8(rel, chi, is_flat);
-                    let a = _mm256_adds_epu16(
-                        _mm256_mullo_epi16(p, area),
-                        _mm256_mullo_epi16(cc, area),
-                    );
+                let kp = kk.as_ptr().add(x0);
+                let kl = _mm256_loadu_si256(kp as *const __m256i);
+                let kh = _mm256_loadu_si256(kp.add(16) as *const __m256i);
+                let dark = |p: __m256i, kv: __m256i, s: __m256i| {
+                    let a = _mm256_adds_epu16(_mm256_mullo_epi16(p, area), kv);
                     let b = _mm256_adds_epu16(s, half);
                     _mm256_cmpeq_epi16(_mm256_subs_epu16(a, b), z)
                 };
                 // packs works per 128-bit lane: put the quarters back in order.
-                let packed = _mm256_packs_epi16(dark(pl, rl, lo), dark(ph, rh, hi));
+                let packed = _mm256_packs_epi16(dark(pl, kl, lo), dark(ph, kh, hi));
                 let res = _mm256_and_si256(_mm256_permute4x64_epi64::<0b11_01_10_00>(packed), one);
                 _mm256_storeu_si256(out.as_mut_ptr().add(x0) as *mut __m256i, res);
             }
@@ -851,18 +949,16 @@ mod simd {
     pub fn contrast_block<const R: usize>(
         cols: &[u16],
         row: &[u8],
-        mn: &[u8],
-        mx: &[u8],
-        shift: usize,
-        k: RelLanes,
+        kk: &[u16],
+        k: [u16; 2],
         out: &mut [u8],
     ) {
         use std::arch::aarch64::*;
         assert!(cols.len() >= 2 * R + LANES && row.len() >= LANES && out.len() >= LANES);
-        assert!(mn.len() >= shift + LANES && mx.len() >= shift + LANES);
+        assert!(kk.len() >= LANES);
         // SAFETY: NEON is part of the aarch64 baseline; the loads read cols[j..j + 16] for
-        // j ≤ 2R, row[..16], mn/mx[..16] and [shift..shift + 16], the store writes out[..16],
-        // all in bounds by the asserts.
+        // j ≤ 2R, row[..16] and kk[..16], the store writes out[..16], all in bounds by the
+        // asserts.
         unsafe {
             let c = cols.as_ptr();
             let mut lo = vld1q_u16(c);
@@ -871,36 +967,25 @@ mod simd {
                 lo = vaddq_u16(lo, vld1q_u16(c.add(j)));
                 hi = vaddq_u16(hi, vld1q_u16(c.add(j + 8)));
             }
-            let vmn = vminq_u8(vld1q_u8(mn.as_ptr()), vld1q_u8(mn.as_ptr().add(shift)));
-            let vmx = vmaxq_u8(vld1q_u8(mx.as_ptr()), vld1q_u8(mx.as_ptr().add(shift)));
-            let range = vsubq_u8(vmx, vmn);
+            let [area, half] = k.map(|v| vdupq_n_u16(v));
             let px = vld1q_u8(row.as_ptr());
-            let (area, half, rate) = (vdupq_n_u16(k.area), vdupq_n_u16(k.half), vdupq_n_u16(k.rate_q));
-            let (clo, chi, flat) = (vdupq_n_u16(k.lo), vdupq_n_u16(k.hi), vdupq_n_u16(k.flat));
-            let round = vdupq_n_u16(255);
-            let dark = |p: uint16x8_t, rg: uint16x8_t, s: uint16x8_t| {
-                let rel = vshrq_n_u16::<8>(vaddq_u16(vmulq_u16(rg, rate), round));
-                let rel = vminq_u16(vmaxq_u16(rel, clo), chi);
-                let cc = vbslq_u16(vcltq_u16(rg, flat), chi, rel);
-                let a = vqaddq_u16(vmulq_u16(p, area), vmulq_u16(cc, area));
-                vcleq_u16(a, vqaddq_u16(s, half))
+            let (kl, kh) = (vld1q_u16(kk.as_ptr()), vld1q_u16(kk.as_ptr().add(8)));
+            let dark = |p: uint16x8_t, kv: uint16x8_t, s: uint16x8_t| {
+                vcleq_u16(vqaddq_u16(vmulq_u16(p, area), kv), vqaddq_u16(s, half))
             };
-            let dl = dark(vmovl_u8(vget_low_u8(px)), vmovl_u8(vget_low_u8(range)), lo);
-            let dh = dark(vmovl_high_u8(px), vmovl_high_u8(range), hi);
+            let dl = dark(vmovl_u8(vget_low_u8(px)), kl, lo);
+            let dh = dark(vmovl_high_u8(px), kh, hi);
             let res = vandq_u8(vcombine_u8(vmovn_u16(dl), vmovn_u16(dh)), vdupq_n_u8(1));
             vst1q_u8(out.as_mut_ptr(), res);
         }
     }
 
     #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
-    #[allow(clippy::too_many_arguments)]
     pub fn contrast_block<const R: usize>(
         _cols: &[u16],
         _row: &[u8],
-        _mn: &[u8],
-        _mx: &[u8],
-        _shift: usize,
-        _k: RelLanes,
+        _kk: &[u16],
+        _k: [u16; 2],
         _out: &mut [u8],
     ) {
     }
@@ -1051,8 +1136,9 @@ mod tests {
         }
     }
 
-    /// Direct definition of the relative constant: each pixel's window range, its constant,
-    /// dark when `p <= round(mean) - C`.
+    /// Direct definition of the relative constant: the range of the 2×2 block means within
+    /// `k = ⌈r / 2⌉` blocks of the pixel's block, its constant, dark when
+    /// `p <= round(mean) - C`.
     fn naive_relative(img: &GrayImage, win: usize, c: &Constant) -> Vec<u8> {
         let q = c.relative().unwrap();
         let (w, h) = (img.width() as isize, img.height() as isize);
@@ -1060,16 +1146,28 @@ mod tests {
         let mut out = vec![];
         for y in 0..h {
             for x in 0..w {
-                let (mut s, mut lo, mut hi) = (0i64, 255u8, 0u8);
+                let at = |x: isize, y: isize| {
+                    img.at(x.clamp(0, w - 1) as usize, y.clamp(0, h - 1) as usize) as u16
+                };
+                let mut s = 0i64;
                 for dy in -r..=r {
                     for dx in -r..=r {
-                        let v = img.at(
-                            (x + dx).clamp(0, w - 1) as usize,
-                            (y + dy).clamp(0, h - 1) as usize,
-                        );
-                        s += v as i64;
-                        lo = lo.min(v);
-                        hi = hi.max(v);
+                        s += at(x + dx, y + dy) as i64;
+                    }
+                }
+                // The means of the blocks within k blocks of the pixel's own.
+                let avg = |u: u16, v: u16| (u + v + 1) >> 1;
+                let (k, nbx, nby) = ((r + 1) / 2, (w + 1) / 2, (h + 1) / 2);
+                let (mut lo, mut hi) = (255u8, 0u8);
+                for dby in -k..=k {
+                    for dbx in -k..=k {
+                        let bx = (x / 2 + dbx).clamp(0, nbx - 1) * 2;
+                        let by = (y / 2 + dby).clamp(0, nby - 1) * 2;
+                        let left = avg(at(bx, by), at(bx, by + 1));
+                        let right = avg(at(bx + 1, by), at(bx + 1, by + 1));
+                        let m = avg(left, right) as u8;
+                        lo = lo.min(m);
+                        hi = hi.max(m);
                     }
                 }
                 let area = (win * win) as i64;
@@ -1090,7 +1188,8 @@ mod tests {
             .build()
             .unwrap();
         let mut t = Threshold::default();
-        for (w, h) in [(37, 23), (1, 1), (9, 1), (1, 9), (40, 17)] {
+        // 40x21 with three threads: bands of 7 rows, starting on odd rows.
+        for (w, h) in [(37, 23), (1, 1), (9, 1), (1, 9), (40, 17), (40, 21), (2, 2), (3, 5)] {
             // Low-contrast noise around 100 with a few strong steps.
             let data: Vec<u8> = (0..w * h)
                 .map(|i| {
@@ -1142,8 +1241,10 @@ mod tests {
     fn relative_simd_rows_equal_direct_definition() {
         let mut seed = 41;
         let mut t = Threshold::default();
-        for w in [16usize, 17, 31, 32, 33, 50, 64, 65, 97] {
-            let h = 7;
+        for (w, h) in [16usize, 17, 31, 32, 33, 50, 64, 65, 97]
+            .into_iter()
+            .flat_map(|w| [(w, 7), (w, 8)])
+        {
             // Flat noise, a faint step and a strong one, so every branch of C(range) is taken.
             let data: Vec<u8> = (0..w * h)
                 .map(|i| {
