@@ -497,7 +497,11 @@ fn block_constants(
     let (tmp, ring) = rest.split_at_mut(w);
     let by = (y / 2) as isize;
     let slot = |b: isize| b.rem_euclid(n as isize) as usize * pb;
-    let first = if fresh { by - k as isize } else { by + k as isize };
+    let first = if fresh {
+        by - k as isize
+    } else {
+        by + k as isize
+    };
     for b in first..=by + k as isize {
         let at = slot(b);
         block_mean_row(img, b, k, tmp, &mut ring[at..at + pb]);
@@ -1189,7 +1193,16 @@ mod tests {
             .unwrap();
         let mut t = Threshold::default();
         // 40x21 with three threads: bands of 7 rows, starting on odd rows.
-        for (w, h) in [(37, 23), (1, 1), (9, 1), (1, 9), (40, 17), (40, 21), (2, 2), (3, 5)] {
+        for (w, h) in [
+            (37, 23),
+            (1, 1),
+            (9, 1),
+            (1, 9),
+            (40, 17),
+            (40, 21),
+            (2, 2),
+            (3, 5),
+        ] {
             // Low-contrast noise around 100 with a few strong steps.
             let data: Vec<u8> = (0..w * h)
                 .map(|i| {
