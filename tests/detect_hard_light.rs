@@ -125,8 +125,9 @@ fn glare() {
     });
 }
 
-// Measured (16 scenes each, 80 markers): faint 0.700 before, 0.988 now; shadows 0.700,
-// 0.713; glare 0.875, 0.925; no false detection either way.
+// Measured (16 scenes each, 80 markers; `cargo test --release --test detect_hard_light --
+// --nocapture`, 2026-12-25, the contrast-relative constant on by default): faint 0.700 before,
+// 0.963 now; shadows 0.700, 0.713; glare 0.887, 0.950; no false detection either way.
 const FAINT_FLOOR: f64 = 0.95;
 const SHADOW_FLOOR: f64 = 0.71;
 const GLARE_FLOOR: f64 = 0.9;

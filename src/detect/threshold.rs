@@ -349,7 +349,7 @@ fn rows(
                 contrast_row(img, y, r, q, cols, sums, ext, o);
                 continue;
             }
-            if dy == 0 || y % 2 == 0 {
+            if dy == 0 || y.is_multiple_of(2) {
                 block_constants(img, y, r, q, ext, sums, dy == 0);
             }
             let kk = pairs_as_u16(sums);
