@@ -76,6 +76,12 @@ pub struct DetectorArgs {
     /// each marker's own cells (blur + gamma or ink spread; on by default).
     #[arg(long)]
     pub no_edge_ruler: bool,
+    /// OpenCV's candidate quads: exactly four polygon vertices, the contour point count as the
+    /// size limit, corners at the vertices (the default also reduces 5–8 vertex polygons to
+    /// their four straightest sides, measures the size on the sides, and puts the corners where
+    /// lines fitted to the sides cross).
+    #[arg(long)]
+    pub opencv_quads: bool,
 }
 
 /// Build a detector from the arguments, resolving every dictionary.
@@ -126,6 +132,11 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
     }
     if let Some(g) = a.edge_gamma {
         p.edge_gamma = g;
+    }
+    if a.opencv_quads {
+        p.quad_max_vertices = 0;
+        p.min_size_by_side = false;
+        p.quad_line_corners = false;
     }
     if a.no_edge_ruler {
         p.edge_ruler = false;

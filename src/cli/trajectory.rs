@@ -282,6 +282,7 @@ fn marker_pose(args: &Args) -> anyhow::Result<MarkerView> {
         no_refine: false,
         edge_gamma: None,
         no_edge_ruler: false,
+        opencv_quads: false,
     };
     let he = read_handeye(&he_path)?;
     let b_from_e = robot_pose_at(args, image)?;

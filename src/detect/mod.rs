@@ -40,6 +40,17 @@ use quads::{Candidate, QuadLimits, Quads};
 use std::time::{Duration, Instant};
 use threshold::Threshold;
 
+/// Least distance (level pixels) a contour point may keep from its side in a quad reduced from
+/// more than four Douglas–Peucker vertices ([`quads::QuadLimits::fit_tolerance`]).
+/// Measured with `quad_max_vertices` 8 (`scripts/bench_peers.py`'s tag36h11 sets, the standard
+/// sets, the AprilTag photos, marker-free clutter): 1.5 and 2 find the same markers.
+const QUAD_FIT_TOLERANCE_PX: f64 = 1.5;
+/// Fewest contour points (level pixels) for that reduction: below it (sides under about
+/// 10 px) blobs of clutter pass as quads at a pixel and a half of tolerance; measured: 30
+/// let one false marker through on the marker-free images (DICT_ARUCO_ORIGINAL), 40 none,
+/// with the same recall; 60 loses a 15 px tag36h11 marker.
+const QUAD_MIN_REDUCE_LEN: usize = 40;
+
 /// With several threads, border following runs by bands on images of at least this many
 /// pixels (below it the stitching and the thread hand-over cost more than they save).
 const PAR_CONTOUR_PIXELS: usize = 200_000;
@@ -291,7 +302,8 @@ impl Detector {
         self.candidates.clear();
         let (w, h) = (img.width(), img.height());
         let side = w.max(h) as f64;
-        let min_len = (4.0 * p.smallest_marker_px(w, h)).max(4.0) as usize;
+        let smallest = p.smallest_marker_px(w, h);
+        let min_len = (4.0 * smallest).max(4.0) as usize;
         let max_len = (p.max_marker_perimeter_rate * side) as usize;
 
         // 1–3. Threshold, follow borders, keep convex quads, once per pass of the plan: the
@@ -314,9 +326,24 @@ impl Detector {
                 continue;
             };
             let scale = 1usize << pass.level;
-            let (min_l, max_l) = (min_len.div_ceil(scale).max(4), max_len / scale);
+            let (mut min_l, max_l) = (min_len.div_ceil(scale).max(4), max_len / scale);
+            let mut min_perimeter = 0.0;
+            if p.min_size_by_side {
+                // The contour of a square of side s (outer edge, level pixels) has 4(s − 1)
+                // points when it is axis-aligned and 2√2(s − 1) at 45°: the length limit only
+                // takes what could be a quad of the smallest side at any rotation, the quad
+                // test then measures the side.
+                let s = smallest / scale as f64;
+                min_perimeter = 4.0 * s;
+                min_l = ((2.0 * std::f64::consts::SQRT_2 * (s - 1.0)).floor() as usize).max(4);
+            }
             let lim = QuadLimits {
                 accuracy_rate: p.polygonal_approx_accuracy_rate,
+                max_vertices: p.quad_max_vertices,
+                fit_tolerance: QUAD_FIT_TOLERANCE_PX,
+                min_perimeter,
+                min_reduce_len: QUAD_MIN_REDUCE_LEN,
+                line_corners: p.quad_line_corners,
                 min_corner_distance_rate: p.min_corner_distance_rate,
                 min_distance_to_border: p.min_distance_to_border.div_ceil(scale),
                 width: src.width(),

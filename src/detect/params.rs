@@ -88,6 +88,32 @@ pub struct DetectorParams {
     pub polygonal_approx_accuracy_rate: f64,
     /// Minimum side of a quad as a fraction of its contour length (OpenCV: 0.05).
     pub min_corner_distance_rate: f64,
+    /// Most polygon vertices (Douglas–Peucker, `polygonal_approx_accuracy_rate`) a contour may
+    /// have and still become a candidate, reduced to its four straightest sides (see
+    /// `quads`): a sheared marker's fit puts a vertex in the middle of a side, blurred or
+    /// notched corners of small markers add one or two. 4 (or 0) is OpenCV's test: exactly
+    /// four vertices.
+    /// A recording made before this existed has no such field and replays without it
+    /// (`#[serde(default)]` here: 0, off), as it was made.
+    #[serde(default)]
+    pub quad_max_vertices: usize,
+    /// Measure the smallest marker (`min_marker_px`, or OpenCV's `min_marker_perimeter_rate`
+    /// as a side) on the candidate quad's sides rather than as a contour point count: an
+    /// 8-connected contour has 4(s − 1) points for an axis-aligned square of side s and
+    /// 2√2(s − 1) at 45°, so the count limit (OpenCV's) dropped markers up to 1.5 times the
+    /// size asked for, depending on their rotation.
+    /// A recording made before this existed has no such field and replays without it
+    /// (`#[serde(default)]` here: false), as it was made.
+    #[serde(default)]
+    pub min_size_by_side: bool,
+    /// Candidate corners where lines fitted to each side's contour points cross, rather than
+    /// at the polygon's vertices (contour points, which a blurred or rounded corner puts up to
+    /// a pixel inside the corner: half a cell of a 16 px tag36h11 marker, enough to read the
+    /// wrong cells). The corner refinement starts there as well.
+    /// A recording made before this existed has no such field and replays without it
+    /// (`#[serde(default)]` here: false), as it was made.
+    #[serde(default)]
+    pub quad_line_corners: bool,
     /// Minimum distance in pixels of any corner to the image border (OpenCV: 3).
     pub min_distance_to_border: usize,
     /// Two candidates whose corners are, on average, closer than this fraction of the smaller
@@ -194,6 +220,9 @@ impl Default for DetectorParams {
             max_marker_perimeter_rate: 4.0,
             polygonal_approx_accuracy_rate: 0.03,
             min_corner_distance_rate: 0.05,
+            quad_max_vertices: 8,
+            min_size_by_side: true,
+            quad_line_corners: true,
             min_distance_to_border: 3,
             min_marker_distance_rate: 0.125,
             marker_border_bits: 1,
@@ -343,6 +372,13 @@ impl DetectorParams {
         finite("decode_sharpening", self.decode_sharpening, 0.0, 4.0)?;
         finite("sharpen_max_cell_px", self.sharpen_max_cell_px, 0.0, 1024.0)?;
         finite("edge_gamma", self.edge_gamma, 1.0, 3.0)?;
+        if self.quad_max_vertices > super::quads::MAX_FIT_VERTICES {
+            crate::fail!(
+                "quad_max_vertices must be 0..={} (got {})",
+                super::quads::MAX_FIT_VERTICES,
+                self.quad_max_vertices
+            );
+        }
         if self.threads == 0 || self.threads > 256 {
             crate::fail!("threads must be 1..=256 (got {})", self.threads);
         }
@@ -410,12 +446,16 @@ mod tests {
         let live = DetectorParams::default();
         assert!(live.edge_ruler && live.decode_sharpening > 0.0);
         assert!(live.local_levels_min_clearance > 0.0);
-        // An older recording's detector: every field it knew, none of the three.
+        assert!(live.quad_max_vertices > 4 && live.min_size_by_side && live.quad_line_corners);
+        // An older recording's detector: every field it knew, none of the newer ones.
         let mut old = serde_json::to_value(&live).unwrap();
         for k in [
             "edge_ruler",
             "decode_sharpening",
             "local_levels_min_clearance",
+            "quad_max_vertices",
+            "min_size_by_side",
+            "quad_line_corners",
         ] {
             old.as_object_mut().unwrap().remove(k);
         }
@@ -423,6 +463,9 @@ mod tests {
         assert!(!old.edge_ruler);
         assert_eq!(old.decode_sharpening, 0.0);
         assert_eq!(old.local_levels_min_clearance, 0.0);
+        // OpenCV's quad test: exactly four vertices, a contour length limit, vertex corners.
+        assert_eq!(old.quad_max_vertices, 0);
+        assert!(!old.min_size_by_side && !old.quad_line_corners);
         let back: DetectorParams =
             serde_json::from_str(&serde_json::to_string(&live).unwrap()).unwrap();
         assert_eq!(back, live);

@@ -1,6 +1,17 @@
 //! From contours to marker candidates: Douglas–Peucker polygon fit, then OpenCV's tests (four
 //! vertices, convex, no short side, away from the image border), corners ordered clockwise on
 //! screen.
+//!
+//! Douglas–Peucker alone loses quads it should keep: its first two anchors are the contour's
+//! two most distant points, and when those are *adjacent* corners (a sheared marker: the
+//! diagonal is shorter than a side) the opposite side is parallel to the chord, so its farthest
+//! point is anywhere along it, not at a corner, and the fit comes out with five vertices, one
+//! in the middle of a straight side (a 113 px tag36h11 marker at 1280x720 was lost so). Blurred
+//! or notched corners of small markers likewise give five to eight vertices. With
+//! [`QuadLimits::max_vertices`] above 4 such a polygon is reduced to four vertices, dropping
+//! each time the vertex whose removal leaves the straightest side, and kept when every contour
+//! point is within [`QuadLimits::fit_tolerance`] of its side (the fit of four lines that
+//! AprilTag's `fit_quad` does, on the Douglas–Peucker vertices).
 
 use super::contours::Contours;
 
@@ -20,6 +31,21 @@ pub struct Candidate {
 #[derive(Clone, Copy, Debug)]
 pub struct QuadLimits {
     pub accuracy_rate: f64,
+    /// Most Douglas–Peucker vertices a contour may have and still be reduced to a quad (4: only
+    /// polygons that come out with four, OpenCV's test).
+    pub max_vertices: usize,
+    /// Largest distance (level pixels) of a contour point from its side in a reduced quad is
+    /// `max(fit_tolerance, accuracy_rate · n)` (`n` the contour's point count).
+    pub fit_tolerance: f64,
+    /// Smallest perimeter (level pixels) of the quad's outer edge (its corners half a pixel
+    /// out from the border pixel centres); 0: no such test (the contour length limit only).
+    pub min_perimeter: f64,
+    /// Fewest contour points for a reduction from more than four vertices (small blobs of
+    /// clutter become quads too easily at a pixel of tolerance).
+    pub min_reduce_len: usize,
+    /// Corners where lines fitted to each side's contour points cross, instead of the
+    /// polygon's vertices (contour points; a blurred corner's is inside the corner).
+    pub line_corners: bool,
     pub min_corner_distance_rate: f64,
     pub min_distance_to_border: usize,
     pub width: usize,
@@ -31,6 +57,9 @@ pub struct QuadLimits {
 pub struct Quads {
     stack: Vec<(usize, usize)>,
 }
+
+/// Most Douglas–Peucker vertices [`QuadLimits::max_vertices`] may ask for.
+pub const MAX_FIT_VERTICES: usize = 16;
 
 impl Quads {
     /// Append every contour of `contours` that passes as a quad to `out`.
@@ -50,12 +79,21 @@ impl Quads {
             return None;
         }
         let eps = n as f64 * lim.accuracy_rate;
-        let mut v = [0usize; 4];
-        let k = approx_closed(pts, eps, &mut self.stack, &mut v)?;
-        if k != 4 {
+        let mut all = [0usize; MAX_FIT_VERTICES];
+        let max = lim.max_vertices.clamp(4, MAX_FIT_VERTICES);
+        let k = approx_closed(pts, eps, &mut self.stack, &mut all[..max])?;
+        if k < 4 {
             return None;
         }
-        v.sort_unstable();
+        let vs = &mut all[..k];
+        vs.sort_unstable();
+        let v: [usize; 4] = if k == 4 {
+            [vs[0], vs[1], vs[2], vs[3]]
+        } else if n >= lim.min_reduce_len {
+            reduce_to_quad(pts, vs, eps.max(lim.fit_tolerance))?
+        } else {
+            return None;
+        };
         let q: [[f64; 2]; 4] = std::array::from_fn(|i| [pts[v[i]][0] as f64, pts[v[i]][1] as f64]);
         // Convex: all turns the same way and none flat.
         let mut sign = 0.0f64;
@@ -86,7 +124,25 @@ impl Quads {
         {
             return None;
         }
-        let mut corners: [[f32; 2]; 4] = std::array::from_fn(|i| [q[i][0] as f32, q[i][1] as f32]);
+        if lim.min_perimeter > 0.0 {
+            let out: [[f32; 2]; 4] = super::decode::expand_half_pixel(&std::array::from_fn(|i| {
+                [q[i][0] as f32, q[i][1] as f32]
+            }));
+            let per: f64 = (0..4)
+                .map(|i| {
+                    let (a, b) = (out[i], out[(i + 1) % 4]);
+                    f64::from(a[0] - b[0]).hypot(f64::from(a[1] - b[1]))
+                })
+                .sum();
+            if per < lim.min_perimeter {
+                return None;
+            }
+        }
+        let mut corners: [[f32; 2]; 4] = if lim.line_corners {
+            line_corners(pts, &v, &q)
+        } else {
+            std::array::from_fn(|i| [q[i][0] as f32, q[i][1] as f32])
+        };
         // OpenCV's _reorderCandidatesCorners: make the order clockwise on screen.
         let (d1, d2) = (sub(corners[1], corners[0]), sub(corners[2], corners[0]));
         if d1[0] * d2[1] - d1[1] * d2[0] < 0.0 {
@@ -105,13 +161,139 @@ fn sub(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
     [a[0] - b[0], a[1] - b[1]]
 }
 
-/// Douglas–Peucker on a closed contour. Writes up to 4 vertex indices into `out` and returns the
-/// vertex count, or `None` as soon as more than 4 are needed (not a quad, no point going on).
+/// Corners of the quad with vertices `v` (indices into the closed contour `pts`, sorted; `q`
+/// their points) where total-least-squares lines through each side's points cross. Each side
+/// leaves out the points next to its ends (an eighth of its points plus one: a blurred or
+/// rounded corner bends there); a corner stays at its vertex when its two lines are near
+/// parallel, a side has too few points, or the crossing is farther from the vertex than a
+/// tenth of the shorter side (at least 1.5 px): something else than a straight side.
+fn line_corners(pts: &[[i32; 2]], v: &[usize; 4], q: &[[f64; 2]; 4]) -> [[f32; 2]; 4] {
+    let n = pts.len();
+    // Per side: point on the line, unit direction, or None.
+    let lines: [Option<([f64; 2], [f64; 2])>; 4] = std::array::from_fn(|i| {
+        let (s, e) = (v[i], v[(i + 1) % 4]);
+        let len = (e + n - s) % n;
+        let skip = len / 8 + 1;
+        if len < 2 * skip + 3 {
+            return None;
+        }
+        let (mut sx, mut sy, mut c) = (0f64, 0f64, 0f64);
+        for t in skip..=len - skip {
+            let p = pts[(s + t) % n];
+            sx += p[0] as f64;
+            sy += p[1] as f64;
+            c += 1.0;
+        }
+        let (mx, my) = (sx / c, sy / c);
+        let (mut xx, mut xy, mut yy) = (0f64, 0f64, 0f64);
+        for t in skip..=len - skip {
+            let p = pts[(s + t) % n];
+            let (dx, dy) = (p[0] as f64 - mx, p[1] as f64 - my);
+            xx += dx * dx;
+            xy += dx * dy;
+            yy += dy * dy;
+        }
+        // Principal direction of the scatter matrix.
+        let th = 0.5 * (2.0 * xy).atan2(xx - yy);
+        Some(([mx, my], [th.cos(), th.sin()]))
+    });
+    let side = |i: usize| {
+        let (a, b) = (q[i], q[(i + 1) % 4]);
+        (a[0] - b[0]).hypot(a[1] - b[1])
+    };
+    let shortest = (0..4).map(side).fold(f64::INFINITY, f64::min);
+    let reach = (0.1 * shortest).max(1.5);
+    std::array::from_fn(|i| {
+        let keep = [q[i][0] as f32, q[i][1] as f32];
+        // Corner i is where side i−1 (ending at it) and side i (starting at it) cross.
+        let (Some((p, d)), Some((r, e))) = (lines[(i + 3) % 4], lines[i]) else {
+            return keep;
+        };
+        let den = d[0] * e[1] - d[1] * e[0];
+        if den.abs() < 0.2 {
+            return keep;
+        }
+        let t = ((r[0] - p[0]) * e[1] - (r[1] - p[1]) * e[0]) / den;
+        let x = [p[0] + t * d[0], p[1] + t * d[1]];
+        if !(x[0].is_finite() && x[1].is_finite())
+            || (x[0] - q[i][0]).hypot(x[1] - q[i][1]) > reach
+        {
+            return keep;
+        }
+        [x[0] as f32, x[1] as f32]
+    })
+}
+
+/// The square of the largest distance of the points of `pts` strictly between indices `s` and
+/// `e` (going forwards, wrapping at the end) from the line through `pts[s]` and `pts[e]`.
+fn side_error2(pts: &[[i32; 2]], s: usize, e: usize) -> f64 {
+    let n = pts.len();
+    let (p, q) = (pts[s], pts[e]);
+    let (dx, dy) = ((q[0] - p[0]) as f64, (q[1] - p[1]) as f64);
+    let norm2 = dx * dx + dy * dy;
+    let (first, second) = if s < e {
+        (s + 1..e, 0..0)
+    } else {
+        (s + 1..n, 0..e)
+    };
+    let mut best = 0.0f64;
+    for i in first.chain(second) {
+        let (rx, ry) = ((pts[i][0] - p[0]) as f64, (pts[i][1] - p[1]) as f64);
+        let d = if norm2 > 0.0 {
+            let c = rx * dy - ry * dx;
+            c * c
+        } else {
+            rx * rx + ry * ry
+        };
+        best = best.max(d);
+    }
+    if norm2 > 0.0 {
+        best / norm2
+    } else {
+        best
+    }
+}
+
+/// Four of the (sorted) polygon vertices `v` of the closed contour `pts`: the vertex whose
+/// removal leaves the straightest side (the smallest largest distance of the contour points it
+/// spans from it) is dropped until four are left; `None` when a side of those four has a
+/// contour point farther than `tol` from it (the contour is no quad: a real corner would have
+/// had to go). Bounded work: at most [`MAX_FIT_VERTICES`] vertices, each side's points scanned
+/// once per removal next to it.
+fn reduce_to_quad(pts: &[[i32; 2]], v: &mut [usize], tol: f64) -> Option<[usize; 4]> {
+    let mut k = v.len();
+    let mut err = [0f64; MAX_FIT_VERTICES];
+    let span = |v: &[usize], k: usize, i: usize| side_error2(pts, v[(i + k - 1) % k], v[(i + 1) % k]);
+    for i in 0..k {
+        err[i] = span(v, k, i);
+    }
+    while k > 4 {
+        let (j, _) = err[..k]
+            .iter()
+            .enumerate()
+            .fold((0, f64::INFINITY), |b, (i, &e)| if e < b.1 { (i, e) } else { b });
+        v.copy_within(j + 1..k, j);
+        err.copy_within(j + 1..k, j);
+        k -= 1;
+        let (a, b) = ((j + k - 1) % k, j % k);
+        err[a] = span(v, k, a);
+        err[b] = span(v, k, b);
+    }
+    let tol2 = tol * tol;
+    if (0..4).any(|i| side_error2(pts, v[i], v[(i + 1) % 4]) > tol2) {
+        return None;
+    }
+    Some([v[0], v[1], v[2], v[3]])
+}
+
+/// Douglas–Peucker on a closed contour. Writes up to `out.len()` vertex indices into `out` and
+/// returns the vertex count, or `None` as soon as more are needed (not a quad, no point going
+/// on).
 fn approx_closed(
     pts: &[[i32; 2]],
     eps: f64,
     stack: &mut Vec<(usize, usize)>,
-    out: &mut [usize; 4],
+    out: &mut [usize],
 ) -> Option<usize> {
     let n = pts.len();
     let d2 = |a: [i32; 2], b: [i32; 2]| {
@@ -125,8 +307,9 @@ fn approx_closed(
         return None;
     }
     let mut count = 0usize;
+    let max = out.len();
     let mut push = |i: usize, count: &mut usize| -> Option<()> {
-        if *count >= 4 {
+        if *count >= max {
             return None;
         }
         out[*count] = i;
@@ -215,6 +398,11 @@ mod tests {
         c.points = pts;
         let lim = QuadLimits {
             accuracy_rate: 0.03,
+            max_vertices: 4,
+            fit_tolerance: 0.0,
+            min_perimeter: 0.0,
+            min_reduce_len: 0,
+            line_corners: false,
             min_corner_distance_rate: 0.05,
             min_distance_to_border: 3,
             width: 100,
@@ -237,6 +425,139 @@ mod tests {
         let mut out = vec![];
         Quads::default().extract(&c, &QuadLimits { width: 42, ..lim }, &mut out);
         assert!(out.is_empty());
+    }
+
+    /// The contours of a binary image whose dark pixels are those whose centres lie inside the
+    /// convex polygon `poly` (clockwise on screen), as the border follower gives them.
+    fn filled_polygon_contours(w: usize, h: usize, poly: &[[f64; 2]]) -> Contours {
+        let stride = w + 2;
+        let mut data = vec![0u8; stride * (h + 2)];
+        for y in 0..h {
+            for x in 0..w {
+                let inside = (0..poly.len()).all(|k| {
+                    let (a, b) = (poly[k], poly[(k + 1) % poly.len()]);
+                    (b[0] - a[0]) * (y as f64 - a[1]) - (b[1] - a[1]) * (x as f64 - a[0]) >= 0.0
+                });
+                data[(y + 1) * stride + x + 1] = inside as u8;
+            }
+        }
+        let bin = crate::detect::threshold::BinaryImage {
+            data: &mut data,
+            width: w,
+            height: h,
+            stride,
+        };
+        let mut c = Contours::default();
+        c.find(
+            bin,
+            &crate::detect::contours::BorderFilter {
+                min_len: 8,
+                max_len: 10_000,
+                holes: false,
+                slack: 1.0,
+            },
+        );
+        c
+    }
+
+    fn limits(w: usize, h: usize, max_vertices: usize, line_corners: bool) -> QuadLimits {
+        QuadLimits {
+            accuracy_rate: 0.03,
+            max_vertices,
+            fit_tolerance: 1.5,
+            min_perimeter: 0.0,
+            min_reduce_len: 40,
+            line_corners,
+            min_corner_distance_rate: 0.05,
+            min_distance_to_border: 3,
+            width: w,
+            height: h,
+        }
+    }
+
+    fn max_corner_error(c: &[[f32; 2]; 4], truth: &[[f64; 2]]) -> f64 {
+        truth
+            .iter()
+            .map(|t| {
+                c.iter()
+                    .map(|p| (p[0] as f64 - t[0]).hypot(p[1] as f64 - t[1]))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn sheared_marker_whose_farthest_points_are_adjacent_corners_is_a_quad() {
+        // The outline of a 113 px tag36h11 marker at 1280x720 that was lost (bench_peers'
+        // t36 1280x720 set, scene 1, id 453): its longest diagonal is shorter than its long
+        // sides, so Douglas–Peucker anchors on two adjacent corners and puts a fifth vertex
+        // anywhere along the opposite side, which is parallel to the chord.
+        let poly = [[79.0, 23.0], [205.0, 68.0], [162.0, 137.0], [20.0, 87.0]];
+        let c = filled_polygon_contours(230, 160, &poly);
+        assert_eq!(c.contours.len(), 1);
+        let mut out = vec![];
+        Quads::default().extract(&c, &limits(230, 160, 4, false), &mut out);
+        assert!(out.is_empty(), "OpenCV's test finds no quad here: {out:?}");
+        Quads::default().extract(&c, &limits(230, 160, 8, false), &mut out);
+        assert_eq!(out.len(), 1);
+        // Vertices are border pixel centres: within a pixel of the polygon's corners.
+        assert!(max_corner_error(&out[0].corners, &poly) < 1.5, "{out:?}");
+        out.clear();
+        Quads::default().extract(&c, &limits(230, 160, 8, true), &mut out);
+        assert!(max_corner_error(&out[0].corners, &poly) < 1.0, "{out:?}");
+    }
+
+    #[test]
+    fn a_pentagon_is_not_reduced_to_a_quad() {
+        // One corner cut off by a side a fifth as long as the others: no four sides fit it.
+        let poly = [[20.0, 20.0], [100.0, 20.0], [100.0, 85.0], [85.0, 100.0], [20.0, 100.0]];
+        let c = filled_polygon_contours(120, 120, &poly);
+        let mut out = vec![];
+        Quads::default().extract(&c, &limits(120, 120, 8, true), &mut out);
+        assert!(out.is_empty(), "{out:?}");
+    }
+
+    #[test]
+    fn line_corners_of_a_rounded_small_square_are_at_its_corners() {
+        // A 17 px square (border pixel centres 10..=26) whose corner pixels are missing, as a
+        // threshold leaves a blurred corner: the polygon vertices are then a pixel inside it
+        // (a third of a cell of an 8-cell marker), the crossing of the sides' lines is not.
+        let (w, h) = (40, 40);
+        let stride = w + 2;
+        let mut data = vec![0u8; stride * (h + 2)];
+        for y in 10..=26usize {
+            for x in 10..=26usize {
+                let (cx, cy) = (x.min(36 - x), y.min(36 - y));
+                // cut the corner: the pixels with x + y offset < 2 from a corner
+                let corner = (cx - 10) + (cy - 10) < 2;
+                data[(y + 1) * stride + x + 1] = !corner as u8;
+            }
+        }
+        let bin = crate::detect::threshold::BinaryImage {
+            data: &mut data,
+            width: w,
+            height: h,
+            stride,
+        };
+        let mut c = Contours::default();
+        let f = crate::detect::contours::BorderFilter {
+            min_len: 8,
+            max_len: 1000,
+            holes: false,
+            slack: 1.0,
+        };
+        c.find(bin, &f);
+        let truth = [[10.0, 10.0], [26.0, 10.0], [26.0, 26.0], [10.0, 26.0]];
+        let mut out = vec![];
+        Quads::default().extract(&c, &limits(w, h, 4, false), &mut out);
+        assert_eq!(out.len(), 1);
+        let at_vertices = max_corner_error(&out[0].corners, &truth);
+        out.clear();
+        Quads::default().extract(&c, &limits(w, h, 4, true), &mut out);
+        assert_eq!(out.len(), 1);
+        let at_lines = max_corner_error(&out[0].corners, &truth);
+        assert!(at_vertices >= 0.7, "{at_vertices}");
+        assert!(at_lines < 0.25, "{at_lines} ({out:?})");
     }
 
     #[test]

@@ -1,0 +1,100 @@
+//! Candidate quads (issue 16): most markers the detector still missed had no candidate quad at
+//! all (`examples/loss_stages.rs`). Three causes, each fixed in `detect::quads` and measured on
+//! `scripts/bench_peers.py`'s sets: a sheared marker's Douglas–Peucker fit with a fifth vertex
+//! in the middle of a side, small markers under the contour length limit at some rotations
+//! though their sides were above the size limit, and corners placed at the polygon's vertices,
+//! a pixel inside a blurred corner (half a cell of a small marker, which then reads wrong).
+//! Rendered tag36h11 scenes at 1280x720 with small, tilted, blurred markers and exact truth:
+//! the default quads must find clearly more than OpenCV's quad test (`--opencv-quads`), with
+//! no wrong id and nothing on marker-free clutter.
+
+use markerloc::detect::{Detector, DetectorParams};
+use markerloc::dictionary::Dictionary;
+use markerloc::synth::{random_scene, render, Effects, GroundTruth, RandomSceneOptions};
+
+type Scene = (markerloc::image::GrayImage, GroundTruth);
+
+/// (found, visible, wrong ids or detections off every marker) over the scenes.
+fn score(det: &mut Detector, scenes: &[Scene]) -> (usize, usize, usize) {
+    let (mut found, mut total, mut wrong) = (0, 0, 0);
+    let centre = |c: &[[f64; 2]; 4]| {
+        [
+            c.iter().map(|p| p[0]).sum::<f64>() / 4.0,
+            c.iter().map(|p| p[1]).sum::<f64>() / 4.0,
+        ]
+    };
+    for (img, truth) in scenes {
+        let ms = det.detect(img.view().unwrap()).to_vec();
+        let mcs: Vec<[f64; 2]> = ms
+            .iter()
+            .map(|m| centre(&m.corners.map(|p| [p[0] as f64, p[1] as f64])))
+            .collect();
+        for (m, mc) in ms.iter().zip(&mcs) {
+            let over = truth.markers.iter().find(|t| {
+                let tc = centre(&t.corners);
+                (mc[0] - tc[0]).hypot(mc[1] - tc[1]) < 0.5 * t.side_px.max(8.0)
+            });
+            if over.is_none_or(|t| t.id != m.id) {
+                wrong += 1;
+            }
+        }
+        for t in truth.markers.iter().filter(|t| t.visible) {
+            total += 1;
+            let tc = centre(&t.corners);
+            if ms.iter().zip(&mcs).any(|(m, mc)| {
+                m.id == t.id && (mc[0] - tc[0]).hypot(mc[1] - tc[1]) < (0.5 * t.side_px).max(4.0)
+            }) {
+                found += 1;
+            }
+        }
+    }
+    (found, total, wrong)
+}
+
+fn scenes(markers: usize, seed0: u64) -> Vec<Scene> {
+    let dict = Dictionary::predefined("DICT_APRILTAG_36h11").unwrap();
+    let mut o = RandomSceneOptions::new(1280, 720, dict);
+    o.markers = markers;
+    o.min_px = 10.0;
+    o.max_px = 40.0;
+    o.max_tilt_deg = 60.0;
+    o.clutter = 0.6;
+    (0..10u64)
+        .map(|k| {
+            o.effects = Effects {
+                blur_sigma: 0.4 + 0.07 * k as f64,
+                noise_sigma: 1.5,
+                ..Effects::default()
+            };
+            render(&random_scene(seed0 + k, &o)).unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn default_quads_find_more_small_and_tilted_markers_than_opencvs_test() {
+    let dict = Dictionary::predefined("DICT_APRILTAG_36h11").unwrap();
+    let set = scenes(10, 700);
+    let mut new = Detector::new(vec![dict.clone()], DetectorParams::default()).unwrap();
+    let opencv = DetectorParams {
+        quad_max_vertices: 0,
+        min_size_by_side: false,
+        quad_line_corners: false,
+        ..DetectorParams::default()
+    };
+    let mut old = Detector::new(vec![dict.clone()], opencv).unwrap();
+    let (f_new, total, w_new) = score(&mut new, &set);
+    let (f_old, _, w_old) = score(&mut old, &set);
+    eprintln!("tag36h11 1280x720 10-40 px: default quads {f_new}/{total}, OpenCV's {f_old}/{total}, wrong {w_new}/{w_old}");
+    assert!(total >= 80, "{total} markers rendered");
+    assert_eq!(w_new, 0, "wrong ids or detections off any marker");
+    assert_eq!(w_old, 0);
+    // Measured: see the message above (cargo test -- --nocapture).
+    assert!(
+        f_new >= f_old + total / 20,
+        "default {f_new} vs OpenCV's quads {f_old} of {total}"
+    );
+    let free = scenes(0, 950);
+    let (_, _, fp) = score(&mut new, &free);
+    assert_eq!(fp, 0, "detections on marker-free clutter");
+}
