@@ -57,13 +57,15 @@ fn scenes(markers: usize, seed0: u64) -> Vec<Scene> {
     o.markers = markers;
     o.min_px = 10.0;
     o.max_px = 40.0;
-    o.max_tilt_deg = 60.0;
+    o.max_tilt_deg = 70.0;
     o.clutter = 0.6;
     (0..10u64)
         .map(|k| {
             o.effects = Effects {
-                blur_sigma: 0.4 + 0.07 * k as f64,
+                blur_sigma: 0.12 * k as f64,
                 noise_sigma: 1.5,
+                light_strength: 0.05 * k as f64,
+                light_dir_deg: 36.0 * k as f64,
                 ..Effects::default()
             };
             render(&random_scene(seed0 + k, &o)).unwrap()

@@ -77,7 +77,7 @@ pub struct DetectorArgs {
     #[arg(long)]
     pub no_edge_ruler: bool,
     /// OpenCV's candidate quads: exactly four polygon vertices, the contour point count as the
-    /// size limit, corners at the vertices (the default also reduces 5–8 vertex polygons to
+    /// size limit, corners at the vertices (the default also reduces 5–6 vertex polygons to
     /// their four straightest sides, measures the size on the sides, and puts the corners where
     /// lines fitted to the sides cross).
     #[arg(long)]

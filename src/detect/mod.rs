@@ -42,7 +42,7 @@ use threshold::Threshold;
 
 /// Least distance (level pixels) a contour point may keep from its side in a quad reduced from
 /// more than four Douglas–Peucker vertices ([`quads::QuadLimits::fit_tolerance`]).
-/// Measured with `quad_max_vertices` 8 (`scripts/bench_peers.py`'s tag36h11 sets, the standard
+/// Measured with `quad_max_vertices` 6 and 8 (`scripts/bench_peers.py`'s tag36h11 sets, the standard
 /// sets, the AprilTag photos, marker-free clutter): 1.5 and 2 find the same markers.
 const QUAD_FIT_TOLERANCE_PX: f64 = 1.5;
 /// Fewest contour points (level pixels) for that reduction: below it (sides under about
@@ -329,13 +329,14 @@ impl Detector {
             let (mut min_l, max_l) = (min_len.div_ceil(scale).max(4), max_len / scale);
             let mut min_perimeter = 0.0;
             if p.min_size_by_side {
-                // The contour of a square of side s (outer edge, level pixels) has 4(s − 1)
-                // points when it is axis-aligned and 2√2(s − 1) at 45°: the length limit only
-                // takes what could be a quad of the smallest side at any rotation, the quad
-                // test then measures the side.
+                // The contour of an axis-aligned square of side s (outer edge, level pixels)
+                // has 4(s − 1) points, not 4s: the length limit takes that, and the quad test
+                // then measures the sides. (At 45° it has 2√2(s − 1): relaxing the limit that
+                // far too let twice the contours of clutter through to the quad fit at
+                // 640x480, 0.17 → 0.40 ms, for no marker more on the measured sets.)
                 let s = smallest / scale as f64;
                 min_perimeter = 4.0 * s;
-                min_l = ((2.0 * std::f64::consts::SQRT_2 * (s - 1.0)).floor() as usize).max(4);
+                min_l = ((4.0 * (s - 1.0)).floor() as usize).max(4);
             }
             let lim = QuadLimits {
                 accuracy_rate: p.polygonal_approx_accuracy_rate,

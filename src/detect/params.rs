@@ -92,16 +92,21 @@ pub struct DetectorParams {
     /// have and still become a candidate, reduced to its four straightest sides (see
     /// `quads`): a sheared marker's fit puts a vertex in the middle of a side, blurred or
     /// notched corners of small markers add one or two. 4 (or 0) is OpenCV's test: exactly
-    /// four vertices.
+    /// four vertices. Default 6: measured (`scripts/bench_peers.py`'s sets, the standard sets,
+    /// the AprilTag photos) 5, 6 and 8 find the same markers; each vertex more costs the quad
+    /// fit time in clutter (640x480 standard set, `markerloc bench detect`: quad stage 0.105 ms
+    /// at 4, 0.151 at 5, 0.158 at 6, 0.170 at 8, of about 1.05 ms in all).
     /// A recording made before this existed has no such field and replays without it
     /// (`#[serde(default)]` here: 0, off), as it was made.
     #[serde(default)]
     pub quad_max_vertices: usize,
     /// Measure the smallest marker (`min_marker_px`, or OpenCV's `min_marker_perimeter_rate`
     /// as a side) on the candidate quad's sides rather than as a contour point count: an
-    /// 8-connected contour has 4(s − 1) points for an axis-aligned square of side s and
-    /// 2√2(s − 1) at 45°, so the count limit (OpenCV's) dropped markers up to 1.5 times the
-    /// size asked for, depending on their rotation.
+    /// 8-connected contour has 4(s − 1) points for an axis-aligned square of side s, so the
+    /// count limit (OpenCV's) dropped markers up to a pixel over the size asked for (at
+    /// 1280x720, 9.6 px: tag36h11 markers of 10–10.6 px, `scripts/bench_peers.py`). Rotated
+    /// markers have fewer points still (2√2(s − 1) at 45°) and keep that limit: taking them
+    /// too doubled the quad fit's time in clutter.
     /// A recording made before this existed has no such field and replays without it
     /// (`#[serde(default)]` here: false), as it was made.
     #[serde(default)]
@@ -220,7 +225,7 @@ impl Default for DetectorParams {
             max_marker_perimeter_rate: 4.0,
             polygonal_approx_accuracy_rate: 0.03,
             min_corner_distance_rate: 0.05,
-            quad_max_vertices: 8,
+            quad_max_vertices: 6,
             min_size_by_side: true,
             quad_line_corners: true,
             min_distance_to_border: 3,

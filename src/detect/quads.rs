@@ -80,7 +80,13 @@ impl Quads {
         }
         let eps = n as f64 * lim.accuracy_rate;
         let mut all = [0usize; MAX_FIT_VERTICES];
-        let max = lim.max_vertices.clamp(4, MAX_FIT_VERTICES);
+        // Short contours (most of clutter's) stop at four vertices as before: no reduction for
+        // them, so no point in fitting more.
+        let max = if n >= lim.min_reduce_len {
+            lim.max_vertices.clamp(4, MAX_FIT_VERTICES)
+        } else {
+            4
+        };
         let k = approx_closed(pts, eps, &mut self.stack, &mut all[..max])?;
         if k < 4 {
             return None;
@@ -89,10 +95,8 @@ impl Quads {
         vs.sort_unstable();
         let v: [usize; 4] = if k == 4 {
             [vs[0], vs[1], vs[2], vs[3]]
-        } else if n >= lim.min_reduce_len {
-            reduce_to_quad(pts, vs, eps.max(lim.fit_tolerance))?
         } else {
-            return None;
+            reduce_to_quad(pts, vs, eps.max(lim.fit_tolerance))?
         };
         let q: [[f64; 2]; 4] = std::array::from_fn(|i| [pts[v[i]][0] as f64, pts[v[i]][1] as f64]);
         // Convex: all turns the same way and none flat.
@@ -166,7 +170,9 @@ fn sub(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
 /// leaves out the points next to its ends (an eighth of its points plus one: a blurred or
 /// rounded corner bends there); a corner stays at its vertex when its two lines are near
 /// parallel, a side has too few points, or the crossing is farther from the vertex than a
-/// tenth of the shorter side (at least 1.5 px): something else than a straight side.
+/// tenth of the shortest side (at least 1.5 px): something else than a straight side. (A
+/// twentieth lost a tag on the AprilTag photos and did not bring back the one corner these
+/// lines make worse there: a 45 px tag's, 2 px off at its vertex, 7 px after refinement.)
 fn line_corners(pts: &[[i32; 2]], v: &[usize; 4], q: &[[f64; 2]; 4]) -> [[f32; 2]; 4] {
     let n = pts.len();
     // Per side: point on the line, unit direction, or None.
@@ -215,8 +221,7 @@ fn line_corners(pts: &[[i32; 2]], v: &[usize; 4], q: &[[f64; 2]; 4]) -> [[f32; 2
         }
         let t = ((r[0] - p[0]) * e[1] - (r[1] - p[1]) * e[0]) / den;
         let x = [p[0] + t * d[0], p[1] + t * d[1]];
-        if !(x[0].is_finite() && x[1].is_finite())
-            || (x[0] - q[i][0]).hypot(x[1] - q[i][1]) > reach
+        if !(x[0].is_finite() && x[1].is_finite()) || (x[0] - q[i][0]).hypot(x[1] - q[i][1]) > reach
         {
             return keep;
         }
@@ -256,22 +261,42 @@ fn side_error2(pts: &[[i32; 2]], s: usize, e: usize) -> f64 {
 
 /// Four of the (sorted) polygon vertices `v` of the closed contour `pts`: the vertex whose
 /// removal leaves the straightest side (the smallest largest distance of the contour points it
-/// spans from it) is dropped until four are left; `None` when a side of those four has a
-/// contour point farther than `tol` from it (the contour is no quad: a real corner would have
-/// had to go). Bounded work: at most [`MAX_FIT_VERTICES`] vertices, each side's points scanned
+/// spans from it) is dropped until four are left; `None` as soon as that side has a contour
+/// point farther than `tol` from it, or a side of the four left does (the contour is no quad:
+/// a real corner would have had to go). Bounded work: at most [`MAX_FIT_VERTICES`] vertices, each side's points scanned
 /// once per removal next to it.
 fn reduce_to_quad(pts: &[[i32; 2]], v: &mut [usize], tol: f64) -> Option<[usize; 4]> {
     let mut k = v.len();
+    let tol2 = tol * tol;
+    // A vertex can only go if it is itself within `tol` of the chord of its neighbours (it is
+    // one of the points that chord spans): most polygons of clutter have none such, and are
+    // dropped here without scanning their points.
+    let removable = (0..k).any(|i| {
+        let (a, b, c) = (pts[v[(i + k - 1) % k]], pts[v[i]], pts[v[(i + 1) % k]]);
+        let (dx, dy) = ((c[0] - a[0]) as f64, (c[1] - a[1]) as f64);
+        let (rx, ry) = ((b[0] - a[0]) as f64, (b[1] - a[1]) as f64);
+        let cr = rx * dy - ry * dx;
+        cr * cr <= tol2 * (dx * dx + dy * dy)
+    });
+    if !removable {
+        return None;
+    }
     let mut err = [0f64; MAX_FIT_VERTICES];
-    let span = |v: &[usize], k: usize, i: usize| side_error2(pts, v[(i + k - 1) % k], v[(i + 1) % k]);
+    let span =
+        |v: &[usize], k: usize, i: usize| side_error2(pts, v[(i + k - 1) % k], v[(i + 1) % k]);
     for i in 0..k {
         err[i] = span(v, k, i);
     }
     while k > 4 {
-        let (j, _) = err[..k]
-            .iter()
-            .enumerate()
-            .fold((0, f64::INFINITY), |b, (i, &e)| if e < b.1 { (i, e) } else { b });
+        let (j, _) =
+            err[..k].iter().enumerate().fold(
+                (0, f64::INFINITY),
+                |b, (i, &e)| if e < b.1 { (i, e) } else { b },
+            );
+        if err[j] > tol2 {
+            // Even the straightest merge bends: a real corner would have to go.
+            return None;
+        }
         v.copy_within(j + 1..k, j);
         err.copy_within(j + 1..k, j);
         k -= 1;
@@ -279,7 +304,6 @@ fn reduce_to_quad(pts: &[[i32; 2]], v: &mut [usize], tol: f64) -> Option<[usize;
         err[a] = span(v, k, a);
         err[b] = span(v, k, b);
     }
-    let tol2 = tol * tol;
     if (0..4).any(|i| side_error2(pts, v[i], v[(i + 1) % 4]) > tol2) {
         return None;
     }
@@ -492,7 +516,7 @@ mod tests {
         // t36 1280x720 set, scene 1, id 453): its longest diagonal is shorter than its long
         // sides, so Douglas–Peucker anchors on two adjacent corners and puts a fifth vertex
         // anywhere along the opposite side, which is parallel to the chord.
-        let poly = [[79.0, 23.0], [205.0, 68.0], [162.0, 137.0], [20.0, 87.0]];
+        let poly = [[79.2, 23.6], [205.4, 68.3], [162.1, 137.5], [20.3, 87.2]];
         let c = filled_polygon_contours(230, 160, &poly);
         assert_eq!(c.contours.len(), 1);
         let mut out = vec![];
@@ -500,36 +524,46 @@ mod tests {
         assert!(out.is_empty(), "OpenCV's test finds no quad here: {out:?}");
         Quads::default().extract(&c, &limits(230, 160, 8, false), &mut out);
         assert_eq!(out.len(), 1);
-        // Vertices are border pixel centres: within a pixel of the polygon's corners.
-        assert!(max_corner_error(&out[0].corners, &poly) < 1.5, "{out:?}");
+        // Vertices are border pixel centres: a pixel or two inside the polygon's corners (the
+        // acute ones most), and the crossings of the sides' lines closer still.
+        let at_vertices = max_corner_error(&out[0].corners, &poly);
+        assert!(at_vertices < 2.5, "{out:?}");
         out.clear();
         Quads::default().extract(&c, &limits(230, 160, 8, true), &mut out);
-        assert!(max_corner_error(&out[0].corners, &poly) < 1.0, "{out:?}");
+        let at_lines = max_corner_error(&out[0].corners, &poly);
+        assert!(
+            at_lines < 1.5 && at_lines <= at_vertices,
+            "{at_lines} {out:?}"
+        );
     }
 
     #[test]
     fn a_pentagon_is_not_reduced_to_a_quad() {
         // One corner cut off by a side a fifth as long as the others: no four sides fit it.
-        let poly = [[20.0, 20.0], [100.0, 20.0], [100.0, 85.0], [85.0, 100.0], [20.0, 100.0]];
+        let poly = [
+            [20.0, 20.0],
+            [100.0, 20.0],
+            [100.0, 85.0],
+            [85.0, 100.0],
+            [20.0, 100.0],
+        ];
         let c = filled_polygon_contours(120, 120, &poly);
         let mut out = vec![];
         Quads::default().extract(&c, &limits(120, 120, 8, true), &mut out);
         assert!(out.is_empty(), "{out:?}");
     }
 
-    #[test]
-    fn line_corners_of_a_rounded_small_square_are_at_its_corners() {
-        // A 17 px square (border pixel centres 10..=26) whose corner pixels are missing, as a
-        // threshold leaves a blurred corner: the polygon vertices are then a pixel inside it
-        // (a third of a cell of an 8-cell marker), the crossing of the sides' lines is not.
-        let (w, h) = (40, 40);
+    /// The contours of a square (border pixel centres 10..=`last`) whose corners are cut by
+    /// `cut` pixels (those within `cut` steps of a corner are light), as a threshold leaves a
+    /// blurred corner.
+    fn cut_square_contours(last: usize, cut: usize) -> Contours {
+        let (w, h) = (last + 14, last + 14);
         let stride = w + 2;
         let mut data = vec![0u8; stride * (h + 2)];
-        for y in 10..=26usize {
-            for x in 10..=26usize {
-                let (cx, cy) = (x.min(36 - x), y.min(36 - y));
-                // cut the corner: the pixels with x + y offset < 2 from a corner
-                let corner = (cx - 10) + (cy - 10) < 2;
+        for y in 10..=last {
+            for x in 10..=last {
+                let (cx, cy) = ((x - 10).min(last - x), (y - 10).min(last - y));
+                let corner = cx + cy < cut;
                 data[(y + 1) * stride + x + 1] = !corner as u8;
             }
         }
@@ -547,6 +581,15 @@ mod tests {
             slack: 1.0,
         };
         c.find(bin, &f);
+        c
+    }
+
+    #[test]
+    fn line_corners_of_a_rounded_small_square_are_at_its_corners() {
+        // One pixel cut: the polygon vertices are a pixel inside the corner (a third of a cell
+        // of an 8-cell marker of this size), the crossing of the sides' lines is not.
+        let (w, h) = (40, 40);
+        let c = cut_square_contours(26, 1);
         let truth = [[10.0, 10.0], [26.0, 10.0], [26.0, 26.0], [10.0, 26.0]];
         let mut out = vec![];
         Quads::default().extract(&c, &limits(w, h, 4, false), &mut out);
@@ -558,6 +601,17 @@ mod tests {
         let at_lines = max_corner_error(&out[0].corners, &truth);
         assert!(at_vertices >= 0.7, "{at_vertices}");
         assert!(at_lines < 0.25, "{at_lines} ({out:?})");
+        // Two pixels cut off a 25 px square: vertices two pixels from the corners.
+        let c = cut_square_contours(34, 2);
+        let truth = [[10.0, 10.0], [34.0, 10.0], [34.0, 34.0], [10.0, 34.0]];
+        out.clear();
+        Quads::default().extract(&c, &limits(48, 48, 4, false), &mut out);
+        assert_eq!(out.len(), 1);
+        assert!(max_corner_error(&out[0].corners, &truth) >= 1.9, "{out:?}");
+        out.clear();
+        Quads::default().extract(&c, &limits(48, 48, 4, true), &mut out);
+        let e = max_corner_error(&out[0].corners, &truth);
+        assert!(e < 0.25, "{e} ({out:?})");
     }
 
     #[test]
