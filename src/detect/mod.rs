@@ -344,7 +344,9 @@ impl Detector {
                 fit_tolerance: QUAD_FIT_TOLERANCE_PX,
                 min_perimeter,
                 min_reduce_len: QUAD_MIN_REDUCE_LEN,
-                line_corners: p.quad_line_corners,
+                // Without refinement the corners are the polygon's, as OpenCV's
+                // CORNER_REFINE_NONE (`CornerRefinement::None`'s meaning).
+                line_corners: p.quad_line_corners && p.corner_refinement == CornerRefinement::Lines,
                 min_corner_distance_rate: p.min_corner_distance_rate,
                 min_distance_to_border: p.min_distance_to_border.div_ceil(scale),
                 width: src.width(),
