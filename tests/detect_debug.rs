@@ -48,7 +48,12 @@ fn stage_pictures_match_the_stages() {
     let dict = Dictionary::predefined("DICT_4X4_50").unwrap();
     let img = scene(&dict);
     let view = img.view().unwrap();
-    let params = DetectorParams::default();
+    // The fixed threshold constant, whose picture is recomputed below by its definition (the
+    // default contrast-relative constant has its own tests in `detect::threshold`).
+    let params = DetectorParams {
+        adaptive_thresh_contrast_rate: 0.0,
+        ..DetectorParams::default()
+    };
     let mut det = Detector::new(vec![dict.clone()], params.clone()).unwrap();
     let plain: Vec<_> = det.detect(view).to_vec();
     let mut out = StageImages::default();

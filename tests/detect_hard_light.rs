@@ -61,11 +61,14 @@ fn options(seed: u64, hard: HardLight, levels: [u8; 2]) -> RandomSceneOptions {
     o
 }
 
-/// The detector as it was: fixed constant, one threshold per candidate.
+/// The detector as it was: fixed constant, one threshold per candidate, OpenCV's quad test.
 fn before() -> DetectorParams {
     DetectorParams {
         adaptive_thresh_contrast_rate: 0.0,
         local_levels_min_clearance: 0.0,
+        quad_max_vertices: 0,
+        min_size_by_side: false,
+        quad_line_corners: false,
         ..DetectorParams::default()
     }
 }

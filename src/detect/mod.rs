@@ -296,7 +296,8 @@ impl Detector {
         self.candidates.clear();
         let (w, h) = (img.width(), img.height());
         let side = w.max(h) as f64;
-        let min_len = (4.0 * p.smallest_marker_px(w, h)).max(4.0) as usize;
+        let smallest = p.smallest_marker_px(w, h);
+        let min_len = (4.0 * smallest).max(4.0) as usize;
         let max_len = (p.max_marker_perimeter_rate * side) as usize;
 
         // 1–3. Threshold, follow borders, keep convex quads, once per pass of the plan: the
@@ -313,6 +314,7 @@ impl Detector {
             self.passes.resize_with(n, PassSearch::default);
         }
         let len = search::Lengths {
+            smallest,
             min: min_len,
             max: max_len,
         };
@@ -419,7 +421,7 @@ impl Detector {
         let (dicts, pyr) = (&self.dicts, &self.pyramid);
         let marker_of = |f: &Found| {
             let r = f.dec.rotation as usize % 4;
-            let c = &f.cand.corners;
+            let c = &f.cand.vertices;
             let mut corners: [[f32; 2]; 4] = std::array::from_fn(|i| c[(i + 4 - r) % 4]);
             let mut bias = Bias::default();
             if refine == CornerRefinement::Lines {

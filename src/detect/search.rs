@@ -13,7 +13,7 @@
 use super::contours::{self, BorderFilter, Contours};
 use super::debug::StageImages;
 use super::decode;
-use super::params::DetectorParams;
+use super::params::{CornerRefinement, DetectorParams};
 use super::pyramid;
 use super::pyramid::Pass;
 use super::quads::{Candidate, QuadLimits, Quads};
@@ -29,9 +29,22 @@ const PAR_CONTOUR_PIXELS: usize = 200_000;
 /// cross band edges (those are traced again on one thread).
 const CONTOUR_BANDS_PER_THREAD: usize = 2;
 
-/// Contour lengths (full-resolution pixels) a frame's candidates may have.
+/// Least distance (level pixels) a contour point may keep from its side in a quad reduced from
+/// more than four Douglas–Peucker vertices ([`QuadLimits::fit_tolerance`]).
+/// Measured with `quad_max_vertices` 6 and 8 (`scripts/bench_peers.py`'s tag36h11 sets, the standard
+/// sets, the AprilTag photos, marker-free clutter): 1.5 and 2 find the same markers.
+const QUAD_FIT_TOLERANCE_PX: f64 = 1.5;
+/// Fewest contour points (level pixels) for that reduction: below it (sides under about
+/// 10 px) blobs of clutter pass as quads at a pixel and a half of tolerance; measured: 30
+/// let one false marker through on the marker-free images (DICT_ARUCO_ORIGINAL), 40 none,
+/// with the same recall; 60 loses a 15 px tag36h11 marker.
+const QUAD_MIN_REDUCE_LEN: usize = 40;
+
+/// The smallest marker side and the contour lengths (full-resolution pixels) a frame's
+/// candidates may have.
 #[derive(Clone, Copy, Debug)]
 pub struct Lengths {
+    pub smallest: f64,
     pub min: usize,
     pub max: usize,
 }
@@ -79,12 +92,30 @@ impl PassSearch {
             return;
         };
         let scale = 1usize << pass.level;
-        let (min_l, max_l) = (len.min.div_ceil(scale).max(4), len.max / scale);
+        let (mut min_l, max_l) = (len.min.div_ceil(scale).max(4), len.max / scale);
+        let mut min_perimeter = 0.0;
+        if p.min_size_by_side {
+            // The contour of an axis-aligned square of side s (outer edge, level pixels)
+            // has 4(s − 1) points, not 4s: the length limit takes that, and the quad test
+            // then measures the sides. (At 45° it has 2√2(s − 1): relaxing the limit that
+            // far too let twice the contours of clutter through to the quad fit at
+            // 640x480, 0.17 → 0.40 ms, for no marker more on the measured sets.)
+            let s = len.smallest / scale as f64;
+            min_perimeter = 4.0 * s;
+            min_l = ((4.0 * (s - 1.0)).floor() as usize).max(4);
+        }
         if src.width() < 3 || src.height() < 3 || max_l < min_l {
             return;
         }
         let lim = QuadLimits {
             accuracy_rate: p.polygonal_approx_accuracy_rate,
+            max_vertices: p.quad_max_vertices,
+            fit_tolerance: QUAD_FIT_TOLERANCE_PX,
+            min_perimeter,
+            min_reduce_len: QUAD_MIN_REDUCE_LEN,
+            // Without refinement the corners are the polygon's, as OpenCV's
+            // CORNER_REFINE_NONE (`CornerRefinement::None`'s meaning).
+            line_corners: p.quad_line_corners && p.corner_refinement == CornerRefinement::Lines,
             min_corner_distance_rate: p.min_corner_distance_rate,
             min_distance_to_border: p.min_distance_to_border.div_ceil(scale),
             width: src.width(),
@@ -127,6 +158,7 @@ impl PassSearch {
         if pass.level > 0 {
             for c in &mut self.candidates {
                 c.corners = level_corners_to_full(&c.corners, pass.level);
+                c.vertices = level_corners_to_full(&c.vertices, pass.level);
                 c.perimeter *= scale as f32;
                 c.level = pass.level as u8;
             }
