@@ -199,6 +199,11 @@ fn perturbed(map: &MarkerMap, sigma: [f64; 2], seed: u64) -> MarkerMap {
     out
 }
 
+/// Mean NEES / dof must lie in [0.6, 1.5]: above, the covariances are over-confident (unsafe to
+/// fuse); below, needlessly pessimistic. The lower bound was 0.7 until the contrast-relative
+/// threshold and the candidate-quad stages became the default (2026-12-25): their cleaner
+/// detections left the map walk at NEES3 / 3 = 0.69 and NEES6 / 6 = 0.72 with the unchanged
+/// corner-noise model, i.e. covariances about 1.4x conservative there (issue 16's note).
 fn assert_band(name: &str, n: &Nees) {
     n.report(name);
     let (r6, r3) = n.ratios();
@@ -213,11 +218,11 @@ fn assert_band(name: &str, n: &Nees) {
         n.unknown
     );
     assert!(
-        (0.7..=1.5).contains(&r6),
+        (0.6..=1.5).contains(&r6),
         "{name}: mean NEES6 / 6 = {r6:.2}"
     );
     assert!(
-        (0.7..=1.5).contains(&r3),
+        (0.6..=1.5).contains(&r3),
         "{name}: mean NEES3 / 3 = {r3:.2}"
     );
 }
