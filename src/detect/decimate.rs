@@ -156,6 +156,17 @@ mod tests {
         assert_eq!(to_full([0.0, 3.0]), [0.5, 6.5]);
     }
 
+    /// A `w × h` image of pseudo-random bytes (an LCG from `seed`).
+    fn noise(w: usize, h: usize, seed: &mut u64) -> GrayImage {
+        let data = (0..w * h)
+            .map(|_| {
+                *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+                (*seed >> 56) as u8
+            })
+            .collect();
+        GrayImage::from_vec(w, h, data).unwrap()
+    }
+
     #[test]
     fn row_bands_on_threads_give_the_same_bytes() {
         let mut seed = 5u64;
@@ -165,13 +176,7 @@ mod tests {
                 .build()
                 .unwrap();
             for (w, h) in [(2, 2), (3, 3), (17, 9), (64, 4), (101, 31), (640, 481)] {
-                let data: Vec<u8> = (0..w * h)
-                    .map(|_| {
-                        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
-                        (seed >> 56) as u8
-                    })
-                    .collect();
-                let img = GrayImage::from_vec(w, h, data).unwrap();
+                let img = noise(w, h, &mut seed);
                 let (mut one, mut par) = (vec![], vec![7u8; 3]);
                 let a = half(img.view().unwrap(), &mut one);
                 let b = half_par(img.view().unwrap(), &mut par, &pool);
@@ -192,13 +197,7 @@ mod tests {
             (640, 6),
             (97, 4),
         ] {
-            let data: Vec<u8> = (0..w * h)
-                .map(|_| {
-                    seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
-                    (seed >> 56) as u8
-                })
-                .collect();
-            let img = GrayImage::from_vec(w, h, data).unwrap();
+            let img = noise(w, h, &mut seed);
             let mut out = vec![];
             let (hw, hh) = half(img.view().unwrap(), &mut out);
             // The SWAR loop alone gives the same bytes (the SIMD blocks' scalar reference).
