@@ -188,6 +188,8 @@ pub struct DetectorSection {
     pub edge_gamma: Option<f64>,
     /// Undo the edge bias measured on each marker's own cells (default true).
     pub edge_ruler: Option<bool>,
+    /// Fit the blurred-grid model to markers too small for the ruler (default true).
+    pub edge_model: Option<bool>,
     /// Smallest marker side to find, px (0 = OpenCV's limit from min_marker_perimeter_rate).
     pub min_marker_px: Option<f64>,
     /// Reject markers whose cells separate less cleanly than this (0..=1; default 0).
@@ -553,6 +555,9 @@ impl Config {
         }
         if let Some(v) = d.edge_ruler {
             p.edge_ruler = v;
+        }
+        if let Some(v) = d.edge_model {
+            p.edge_model = v;
         }
         let numbers = [
             (d.min_marker_px, &mut p.min_marker_px),

@@ -25,6 +25,7 @@ pub mod contours;
 pub mod debug;
 pub mod decimate;
 pub mod decode;
+pub mod edge_model;
 pub mod params;
 pub mod pyramid;
 pub mod quads;
@@ -418,6 +419,7 @@ impl Detector {
         let refine = p.corner_refinement;
         let gamma = p.edge_gamma as f32;
         let ruler = p.edge_ruler;
+        let model = p.edge_ruler && p.edge_model;
         let (dicts, pyr) = (&self.dicts, &self.pyramid);
         let marker_of = |f: &Found| {
             let r = f.dec.rotation as usize % 4;
@@ -441,6 +443,13 @@ impl Detector {
                 bias.outward = if f.dec.inverted { -1.0 } else { 1.0 };
                 if ruler {
                     bias.measured = refine::edge_bias(img, &corners, cells, !f.dec.inverted, gamma);
+                }
+                if model && bias.measured.is_none() && !f.dec.inverted {
+                    let dict = &dicts[f.dec.dict];
+                    if let Some(c) = small_marker_corners(img, &corners, dict, f.dec.id, border) {
+                        corners = c;
+                        bias.refitted = true;
+                    }
                 }
             }
             (
@@ -510,12 +519,30 @@ struct Bias {
     outward: f32,
     /// `(b, weight)` measured on this marker, if its cells were large enough.
     measured: Option<(f32, f32)>,
+    /// The corners refitted by the blurred-grid model (cells too small for the ruler): they
+    /// replace the refined ones and take no further correction.
+    refitted: bool,
 }
 
-/// Undo the edge bias: each marker's sides move by its own reading, or, for markers whose cells
-/// are too small to read, by the weighted mean of the readings of the frame's other markers
-/// (the bias follows the blur and the gamma, which are the camera's, not the marker's). A frame
-/// with no reading leaves its corners as refined.
+/// The corners of a dark-bordered marker too small for the ruler, from the blurred-grid model
+/// of its decoded cells ([`edge_model`]).
+fn small_marker_corners(
+    img: ImageView<'_>,
+    corners: &[[f32; 2]; 4],
+    dict: &Dictionary,
+    id: u32,
+    border: usize,
+) -> Option<[[f32; 2]; 4]> {
+    let code = *dict.codes.get(id as usize)?;
+    let (black, k) = edge_model::black_cells(code, dict.marker_size, border)?;
+    edge_model::fitted_corners(img, corners, &black[..k * k], k)
+}
+
+/// Undo the edge bias: each marker's sides move by its own reading (the ruler's, or for cells
+/// too small for it the blurred-grid model's), or, for markers with neither, by the weighted
+/// mean of the ruler's readings of the frame's other markers (the bias follows the blur and the
+/// gamma, which are the camera's, not the marker's). A frame with no reading leaves its
+/// corners as refined.
 fn correct_edge_bias(markers: &mut [Marker], biases: &[Bias]) {
     let (mut sw, mut swb) = (0f32, 0f32);
     for b in biases {
@@ -526,7 +553,7 @@ fn correct_edge_bias(markers: &mut [Marker], biases: &[Bias]) {
     }
     let frame = (sw > 0.0).then(|| swb / sw);
     for (m, b) in markers.iter_mut().zip(biases) {
-        if !b.refined {
+        if !b.refined || b.refitted {
             continue;
         }
         if let Some(v) = b.measured.map(|(v, _)| v).or(frame) {

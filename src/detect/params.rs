@@ -209,6 +209,15 @@ pub struct DetectorParams {
     /// (`#[serde(default)]` here: off), as it was made.
     #[serde(default)]
     pub edge_ruler: bool,
+    /// For markers whose cells are too small for the ruler (under
+    /// `refine::RULER_MIN_CELL_PX`), fit a blurred-grid model of the decoded marker to its
+    /// pixels (`edge_model`: black and white, blur σ, gamma, edge offset) and undo the offset
+    /// it finds (on by default, with `edge_ruler`): the far markers whose corners a
+    /// gamma-encoded camera puts a third of a pixel inside.
+    /// A recording made before this existed has no such field and replays without it
+    /// (`#[serde(default)]` here: off), as it was made.
+    #[serde(default)]
+    pub edge_model: bool,
     /// Also accept markers with a white border on a dark background.
     pub detect_inverted_marker: bool,
     /// Worker threads for one frame (1 = run on the caller's thread, allocation-free; more:
@@ -253,6 +262,7 @@ impl Default for DetectorParams {
             corner_refinement: CornerRefinement::Lines,
             edge_gamma: 1.0,
             edge_ruler: true,
+            edge_model: true,
             detect_inverted_marker: false,
             threads: 1,
         }
@@ -459,7 +469,7 @@ mod tests {
     #[test]
     fn a_setup_recorded_before_the_new_decode_threshold_and_ruler_stages_replays_without_them() {
         let live = DetectorParams::default();
-        assert!(live.edge_ruler && live.decode_sharpening > 0.0);
+        assert!(live.edge_ruler && live.edge_model && live.decode_sharpening > 0.0);
         assert!(live.local_levels_min_clearance > 0.0);
         assert!(live.adaptive_thresh_contrast_rate > 0.0);
         assert!(live.quad_max_vertices > 4 && live.min_size_by_side && live.quad_line_corners);
@@ -467,6 +477,7 @@ mod tests {
         let mut old = serde_json::to_value(&live).unwrap();
         for k in [
             "edge_ruler",
+            "edge_model",
             "decode_sharpening",
             "local_levels_min_clearance",
             "adaptive_thresh_contrast_rate",
@@ -477,7 +488,7 @@ mod tests {
             old.as_object_mut().unwrap().remove(k);
         }
         let old: DetectorParams = serde_json::from_value(old).unwrap();
-        assert!(!old.edge_ruler);
+        assert!(!old.edge_ruler && !old.edge_model);
         assert_eq!(old.decode_sharpening, 0.0);
         assert_eq!(old.local_levels_min_clearance, 0.0);
         assert_eq!(old.adaptive_thresh_contrast_rate, 0.0);
