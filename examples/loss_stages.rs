@@ -149,21 +149,27 @@ fn main() -> anyhow::Result<()> {
                 let r = refine::refine_corners(v, &start, cells, true, 1.0);
                 let v1 = decode::diagnose(v, &r, &dict, &dp);
                 println!(
-                    "{} id {id} side {side:.1}: quad err {:.2} px {} | refined err {:.2} {} | truth {}",
+                    "{} id {id} side {side:.1}: quad err {:.2} px {} local {:?} dir {:?} | refined err {:.2} {} | truth {} local {:?} dir {:?}",
                     path.display(),
                     corner_dist(&start, &gc),
                     verdict_name(v0),
+                    decode::diagnose_local(v, &start, &dict, &dp, false),
+                    decode::diagnose_local(v, &start, &dict, &dp, true),
                     corner_dist(&r, &gc),
                     verdict_name(v1),
-                    verdict_name(at_truth)
+                    verdict_name(at_truth),
+                    decode::diagnose_local(v, &tc, &dict, &dp, false),
+                    decode::diagnose_local(v, &tc, &dict, &dp, true),
                 );
                 format!("quad {} / refined {}", class(v0), class(v1))
             };
             if near.is_empty() {
                 println!(
-                    "{} id {id} side {side:.1}: no quad | truth {}",
+                    "{} id {id} side {side:.1}: no quad | truth {} local {:?} dir {:?}",
                     path.display(),
-                    verdict_name(at_truth)
+                    verdict_name(at_truth),
+                    decode::diagnose_local(v, &tc, &dict, &dp, false),
+                    decode::diagnose_local(v, &tc, &dict, &dp, true),
                 );
             }
             *counts

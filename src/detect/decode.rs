@@ -40,6 +40,9 @@ pub struct DecodeParams {
     /// When the one-threshold readings find no code, read the cells again against local levels
     /// (see [`read_bits_local`]); 0 = off, else the clearance every data cell needs there.
     pub local_levels_min_clearance: f32,
+    /// When the local-level reading finds no code either, read the cells once more against
+    /// levels constant along one direction ([`directional_bits`]).
+    pub local_levels_directional: bool,
     /// Weight of the Laplacian sharpening of the cell means (AprilTag 3's `decode_sharpening`)
     /// in the second reading of a small candidate whose plain reading decoded nothing; 0 = no
     /// second reading.
@@ -681,10 +684,39 @@ fn decode_local(
     let mut best: Option<Decoded> = None;
     let mut last_size = 0usize;
     let mut bits: Option<Cells> = None;
+    let mut cells = [0f32; MAX_GRID * MAX_GRID];
+    let mut grid_ok = false;
     for (di, d) in dicts.iter().enumerate() {
         let n = d.marker_size;
         if n != last_size {
-            bits = read_bits_local(img, h, n, p);
+            grid_ok = local_grid(img, h, n, p, &mut cells).is_ok();
+            bits = if grid_ok {
+                coons_bits(&cells, n, p).ok()
+            } else {
+                None
+            };
+            last_size = n;
+        }
+        try_match(d, di, bits, p, &mut best);
+    }
+    if best.is_some() || !p.local_levels_directional {
+        return best;
+    }
+    // Nothing against the Coons patch: the directional reading ([`directional_bits`]).
+    last_size = 0;
+    let mut have = dicts.last().map_or(0, |d| d.marker_size);
+    for (di, d) in dicts.iter().enumerate() {
+        let n = d.marker_size;
+        if n != last_size {
+            if n != have {
+                grid_ok = local_grid(img, h, n, p, &mut cells).is_ok();
+                have = n;
+            }
+            bits = if grid_ok {
+                directional_bits(&cells, n, p).ok()
+            } else {
+                None
+            };
             last_size = n;
         }
         try_match(d, di, bits, p, &mut best);
@@ -720,10 +752,53 @@ fn read_bits_local(
     n: usize,
     p: &DecodeParams,
 ) -> Option<Cells> {
+    read_bits_local_why(img, h, n, p).ok()
+}
+
+/// Why [`read_bits_local`] refused a candidate (loss accounting, [`diagnose_local`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LocalRefusal {
+    /// The grid does not fit, or the quad has no homography.
+    Degenerate,
+    /// Cells under `LOCAL_MIN_CELL_PX`.
+    Small,
+    /// Some border step is under `LOCAL_MIN_CONTRAST_RATIO` of the largest.
+    StepRatio,
+    /// Some border cell is not `min_std_dev` darker than the quiet zone beside it.
+    Step,
+    /// The local half-contrast at a data cell is too small.
+    Contrast,
+    /// A data cell is within the clearance of its local threshold.
+    Unclear,
+    /// A data cell is beyond `LOCAL_MAX_EXCESS` half-contrasts from its threshold.
+    Excess,
+}
+
+/// [`read_bits_local`], saying why it refused.
+fn read_bits_local_why(
+    img: ImageView<'_>,
+    h: &SquareToQuad,
+    n: usize,
+    p: &DecodeParams,
+) -> Result<Cells, LocalRefusal> {
+    let mut cells = [0f32; MAX_GRID * MAX_GRID];
+    local_grid(img, h, n, p, &mut cells)?;
+    coons_bits(&cells, n, p)
+}
+
+/// The cells of the `(m + 2)²` grid of `h`'s quad grown by its quiet zone (`m = n + 2·border`)
+/// into `cells`, when the marker passes the border tests of [`read_bits_local`].
+fn local_grid(
+    img: ImageView<'_>,
+    h: &SquareToQuad,
+    n: usize,
+    p: &DecodeParams,
+    cells: &mut [f32; MAX_GRID * MAX_GRID],
+) -> Result<(), LocalRefusal> {
     let b = p.border_bits;
     let m = n + 2 * b;
     if m + 2 > MAX_GRID || n == 0 || n > 8 {
-        return None;
+        return Err(LocalRefusal::Degenerate);
     }
     // Cells of at least LOCAL_MIN_CELL_PX: smaller ones blur into the quiet zone, and the
     // levels read there are the neighbours' (measured: a 13 px clutter blob under glare
@@ -741,7 +816,7 @@ fn read_bits_local(
         })
         .fold(f32::INFINITY, f32::min);
     if side.is_nan() || side < LOCAL_MIN_CELL_PX * m as f32 {
-        return None;
+        return Err(LocalRefusal::Small);
     }
     // The grid with its ring: cells of the (m + 2)-grid on the quad grown by one cell each way.
     let e = 1.0 / m as f32;
@@ -751,9 +826,8 @@ fn read_bits_local(
         h.map(1.0 + e, 1.0 + e),
         h.map(-e, 1.0 + e),
     ];
-    let g = SquareToQuad::new(&grown)?;
+    let g = SquareToQuad::new(&grown).ok_or(LocalRefusal::Degenerate)?;
     let mg = m + 2;
-    let mut cells = [0f32; MAX_GRID * MAX_GRID];
     read_cells(
         img,
         &g,
@@ -768,7 +842,6 @@ fn read_bits_local(
     let last = mg - 1;
     // Black along the four sides of the m-grid (grid rows/cols 1 and m in the ring grid),
     // white along the ring (rows/cols 0 and m + 1), both indexed by ring-grid position.
-    let mut clean = 0f32;
     // Border test: each border cell darker than the quiet zone next to it, by at least
     // `LOCAL_MIN_CONTRAST_RATIO` of the largest such step (light is multiplicative: a shadow
     // scales both levels, so the step stays a fair part of the lit one; dark clutter next to
@@ -785,8 +858,10 @@ fn read_bits_local(
             hi_step = hi_step.max(white - black);
         }
     }
-    if lo_step.is_nan() || lo_step < LOCAL_MIN_CONTRAST_RATIO * hi_step {
-        return None;
+    static RATIO: std::sync::OnceLock<f32> = std::sync::OnceLock::new();
+    let ratio = *RATIO.get_or_init(|| std::env::var("MLX_STEP_RATIO").ok().and_then(|v| v.parse().ok()).unwrap_or(LOCAL_MIN_CONTRAST_RATIO));
+    if lo_step.is_nan() || lo_step < ratio * hi_step {
+        return Err(LocalRefusal::StepRatio);
     }
     for k in 1..=m {
         for (black, white) in [
@@ -796,10 +871,25 @@ fn read_bits_local(
             (at(k, m), at(k, last)),
         ] {
             if white - black < p.min_std_dev.max(1.0) || white.is_nan() || black.is_nan() {
-                return None;
+                return Err(LocalRefusal::Step);
             }
         }
     }
+    Ok(())
+}
+
+/// Classify the data cells of a [`local_grid`] against levels carried inside by a Coons patch.
+fn coons_bits(
+    cells: &[f32; MAX_GRID * MAX_GRID],
+    n: usize,
+    p: &DecodeParams,
+) -> Result<Cells, LocalRefusal> {
+    let b = p.border_bits;
+    let m = n + 2 * b;
+    let mg = m + 2;
+    let at = |r: usize, c: usize| cells[r * mg + c];
+    let last = mg - 1;
+    let mut clean = 0f32;
     // Corner cells of the ring carry nothing useful (two sides meet there): the patch's
     // corners are the m-grid's corner cells (black) and the ring cells diagonal to them,
     // replaced by the mean of their two side neighbours.
@@ -836,14 +926,17 @@ fn read_bits_local(
             let white = coons(&white_side, m + 1, gr + 1, gc + 1);
             let half = 0.5 * (white - black);
             if half.is_nan() || half < 0.5 * p.min_std_dev.max(1.0) {
-                return None;
+                return Err(LocalRefusal::Contrast);
             }
             let v = at(gr + 1, gc + 1);
             let d = (v - (black + half)) / half;
             // Clear of the threshold, and not far beyond either level (a cell much darker
             // than the border or much lighter than the quiet zone is not the print's).
-            if !(d.abs() >= p.local_levels_min_clearance && d.abs() <= LOCAL_MAX_EXCESS) {
-                return None;
+            if !(d.abs() >= p.local_levels_min_clearance) {
+                return Err(LocalRefusal::Unclear);
+            }
+            if !(d.abs() <= LOCAL_MAX_EXCESS) {
+                return Err(LocalRefusal::Excess);
             }
             clean += d.abs().min(1.0);
             if d > 0.0 {
@@ -851,12 +944,226 @@ fn read_bits_local(
             }
         }
     }
-    Some(Cells {
+    Ok(Cells {
         code,
         inverted: false,
         clean,
         cells: m * m,
     })
+}
+
+/// Directions tried by [`directional_bits`] (over half a turn).
+const DIRECTIONS: usize = 16;
+
+/// Classify the data cells of a [`local_grid`] for light that is constant along one direction
+/// across the marker: a cast shadow's edge (or both parallel edges of one band) crossing it at
+/// any angle. The Coons patch of [`coons_bits`] blends all four sides, which is exact for a
+/// shadow edge parallel to a side but, for a diagonal one, carries the lit levels of one side
+/// into the shadowed half (and back): cells then read beyond their level or at the threshold
+/// (measured: of the shadowed markers whose quads were found and failed to decode, all failed
+/// the Coons reading at their true corners for those two reasons, `examples/loss_stages.rs`).
+///
+/// Here each border cell gives the local mid-level (its black and the quiet zone's white
+/// beside it) and half-contrast at its place on the ring of border cells. For each of
+/// [`DIRECTIONS`] directions, the line through each border cell along it meets the ring again
+/// on the other side; the direction along which the two ends agree best (least relative
+/// difference of mid-levels, summed over the ring) is the one the light is constant along.
+/// A data cell is then read against the levels where the line through it along that direction
+/// meets the ring, blended by distance. Same acceptance as the Coons reading: every data cell
+/// at least `local_levels_min_clearance` and at most `LOCAL_MAX_EXCESS` half-contrasts from
+/// its threshold.
+fn directional_bits(
+    cells: &[f32; MAX_GRID * MAX_GRID],
+    n: usize,
+    p: &DecodeParams,
+) -> Result<Cells, LocalRefusal> {
+    let b = p.border_bits;
+    let m = n + 2 * b;
+    let mg = m + 2;
+    if m < 2 || mg > MAX_GRID {
+        return Err(LocalRefusal::Degenerate);
+    }
+    let at = |r: usize, c: usize| cells[r * mg + c];
+    // The ring of border cells, clockwise from the top-left one: 4(m − 1) cells, side k
+    // holding positions k(m − 1) .. (k + 1)(m − 1) − 1. Each cell's mid-level and half-contrast
+    // against the quiet zone outside it (corner cells: the mean of their two outer neighbours).
+    let ring_len = 4 * (m - 1);
+    let mut mid = [0f32; 4 * MAX_GRID];
+    let mut half = [0f32; 4 * MAX_GRID];
+    for (k, (md, hf)) in mid[..ring_len].iter_mut().zip(&mut half[..ring_len]).enumerate() {
+        let (r, c) = ring_cell(k, m);
+        // Grid (m + 2) coordinates of the border cell and of its outer neighbours.
+        let (gr, gc) = (r + 1, c + 1);
+        let (mut w, mut nw) = (0f32, 0f32);
+        if r == 0 {
+            w += at(0, gc);
+            nw += 1.0;
+        }
+        if r == m - 1 {
+            w += at(mg - 1, gc);
+            nw += 1.0;
+        }
+        if c == 0 {
+            w += at(gr, 0);
+            nw += 1.0;
+        }
+        if c == m - 1 {
+            w += at(gr, mg - 1);
+            nw += 1.0;
+        }
+        let white = w / nw.max(1.0);
+        let black = at(gr, gc);
+        *md = 0.5 * (white + black);
+        *hf = 0.5 * (white - black);
+    }
+    let (mid, half) = (&mid[..ring_len], &half[..ring_len]);
+    // The light's direction: the one whose lines' two ends on the ring agree best.
+    let mut best = (f32::INFINITY, [1.0f32, 0.0]);
+    for k in 0..DIRECTIONS {
+        let a = std::f32::consts::PI * k as f32 / DIRECTIONS as f32;
+        let d = [a.cos(), a.sin()];
+        let mut cost = 0f32;
+        for (i, &mi) in mid.iter().enumerate() {
+            let (r, c) = ring_cell(i, m);
+            let pt = [c as f32 + 0.5, r as f32 + 0.5];
+            let Some((e1, e2, _)) = chord(pt, d, m) else {
+                continue;
+            };
+            // The end that is not this cell: the farther one.
+            let far = if dist2(e1, pt) > dist2(e2, pt) { e1 } else { e2 };
+            let mj = ring_value(mid, far, m);
+            cost += (mi - mj).abs() / (mi + mj).max(1.0);
+        }
+        if cost < best.0 {
+            best = (cost, d);
+        }
+    }
+    let d = best.1;
+    let mut code = 0u64;
+    let mut clean = (m * m - n * n) as f32;
+    for r in 0..n {
+        for c in 0..n {
+            let pt = [(c + b) as f32 + 0.5, (r + b) as f32 + 0.5];
+            let (e1, e2, t) = chord(pt, d, m).ok_or(LocalRefusal::Degenerate)?;
+            let thr = ring_value(mid, e1, m) * (1.0 - t) + ring_value(mid, e2, m) * t;
+            let hc = ring_value(half, e1, m) * (1.0 - t) + ring_value(half, e2, m) * t;
+            if hc.is_nan() || hc < 0.5 * p.min_std_dev.max(1.0) {
+                return Err(LocalRefusal::Contrast);
+            }
+            let dv = (at(r + b + 1, c + b + 1) - thr) / hc;
+            if !(dv.abs() >= p.local_levels_min_clearance) {
+                return Err(LocalRefusal::Unclear);
+            }
+            if !(dv.abs() <= LOCAL_MAX_EXCESS) {
+                return Err(LocalRefusal::Excess);
+            }
+            clean += dv.abs().min(1.0);
+            if dv > 0.0 {
+                code |= 1 << (r * n + c);
+            }
+        }
+    }
+    Ok(Cells {
+        code,
+        inverted: false,
+        clean,
+        cells: m * m,
+    })
+}
+
+/// Row and column (m-grid) of position `k` on the ring of border cells, clockwise from the
+/// top-left cell: along the top, down the right side, back along the bottom, up the left.
+fn ring_cell(k: usize, m: usize) -> (usize, usize) {
+    let s = m - 1;
+    match k / s {
+        0 => (0, k),
+        1 => (k - s, s),
+        2 => (s, s - (k - 2 * s)),
+        _ => (s - (k - 3 * s), 0),
+    }
+}
+
+fn dist2(a: [f32; 2], b: [f32; 2]) -> f32 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
+}
+
+/// Where the line through `pt` along `d` leaves the square of the border cells' centres
+/// (`[0.5, m − 0.5]²`, m-grid units) backwards and forwards, and how far `pt` is from the first
+/// end towards the second (0..=1).
+fn chord(pt: [f32; 2], d: [f32; 2], m: usize) -> Option<([f32; 2], [f32; 2], f32)> {
+    let (lo, hi) = (0.5f32, m as f32 - 0.5);
+    // Slab intersection: the parameter range of the line inside the square.
+    let (mut t0, mut t1) = (f32::NEG_INFINITY, f32::INFINITY);
+    for k in 0..2 {
+        if d[k].abs() < 1e-6 {
+            if pt[k] < lo - 1e-4 || pt[k] > hi + 1e-4 {
+                return None;
+            }
+            continue;
+        }
+        let (a, c) = ((lo - pt[k]) / d[k], (hi - pt[k]) / d[k]);
+        t0 = t0.max(a.min(c));
+        t1 = t1.min(a.max(c));
+    }
+    if !(t0 <= t1 && t0.is_finite() && t1.is_finite()) {
+        return None;
+    }
+    let e = |t: f32| {
+        [
+            (pt[0] + t * d[0]).clamp(lo, hi),
+            (pt[1] + t * d[1]).clamp(lo, hi),
+        ]
+    };
+    let span = t1 - t0;
+    let t = if span > 1e-6 { -t0 / span } else { 0.5 };
+    Some((e(t0), e(t1), t.clamp(0.0, 1.0)))
+}
+
+/// The ring values `v` (one per border cell, [`ring_cell`] order) at the point `q` of the
+/// border cells' square, linear between the two cells it lies between.
+fn ring_value(v: &[f32], q: [f32; 2], m: usize) -> f32 {
+    let (lo, hi) = (0.5f32, m as f32 - 0.5);
+    let s = (m - 1) as f32;
+    let len = v.len();
+    // Arc length along the ring from the top-left cell's centre, clockwise.
+    let pos = if (q[1] - lo).abs() < 1e-3 {
+        q[0] - lo
+    } else if (q[0] - hi).abs() < 1e-3 {
+        s + (q[1] - lo)
+    } else if (q[1] - hi).abs() < 1e-3 {
+        2.0 * s + (hi - q[0])
+    } else {
+        3.0 * s + (hi - q[1])
+    };
+    let pos = pos.clamp(0.0, len as f32);
+    let i0 = (pos as usize).min(len - 1);
+    let f = pos - i0 as f32;
+    let i1 = (i0 + 1) % len;
+    v[i0] + (v[i1] - v[i0]) * f
+}
+
+/// The local-level reading of `corners` ([`read_bits_local`], or [`directional_bits`] when
+/// `directional`) against `d`: the corrected bits
+/// of the nearest code (and whether that is within the correction limit), or why the reading
+/// was refused. For loss accounting (`examples/loss_stages.rs`); not on the hot path.
+pub fn diagnose_local(
+    img: ImageView<'_>,
+    corners: &[[f32; 2]; 4],
+    d: &Dictionary,
+    p: &DecodeParams,
+    directional: bool,
+) -> Result<(u32, bool), LocalRefusal> {
+    let h = SquareToQuad::new(corners).ok_or(LocalRefusal::Degenerate)?;
+    let mut grid = [0f32; MAX_GRID * MAX_GRID];
+    local_grid(img, &h, d.marker_size, p, &mut grid)?;
+    let cells = if directional {
+        directional_bits(&grid, d.marker_size, p)?
+    } else {
+        coons_bits(&grid, d.marker_size, p)?
+    };
+    let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
+    let hamming = d.identify(cells.code, u32::MAX).map_or(u32::MAX, |m| m.hamming);
+    Ok((hamming, hamming <= max_err))
 }
 
 #[cfg(test)]

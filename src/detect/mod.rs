@@ -495,6 +495,7 @@ pub fn decode_params(p: &DetectorParams) -> DecodeParams {
         detect_inverted: p.detect_inverted_marker,
         min_confidence: p.min_confidence as f32,
         local_levels_min_clearance: p.local_levels_min_clearance as f32,
+        local_levels_directional: p.local_levels_directional,
         sharpening: p.decode_sharpening as f32,
         sharpen_max_cell_px: p.sharpen_max_cell_px as f32,
     }

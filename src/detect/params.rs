@@ -171,6 +171,13 @@ pub struct DetectorParams {
     /// (`#[serde(default)]` here: off), as it was made.
     #[serde(default)]
     pub local_levels_min_clearance: f64,
+    /// With local levels on, a candidate they do not decode is read once more against levels
+    /// constant along one direction across the marker, the one along which the border's
+    /// levels agree (a cast shadow's edge at any angle; `decode::directional_bits`).
+    /// A recording made before this existed has no such field and replays without it
+    /// (`#[serde(default)]` here: false), as it was made.
+    #[serde(default)]
+    pub local_levels_directional: bool,
     /// Candidates whose cells separate less cleanly than this are rejected (the confidence
     /// of `Marker::confidence`, 0..=1; 0 keeps everything that decodes).
     pub min_confidence: f64,
@@ -211,6 +218,15 @@ pub struct DetectorParams {
     pub edge_ruler: bool,
     /// Also accept markers with a white border on a dark background.
     pub detect_inverted_marker: bool,
+    /// Hole borders become candidates for dark-bordered markers too (moved out to where the
+    /// marker's edge is, `search::dark_hole_expansion`): a cast shadow's edge or a glare spot's
+    /// clipped side reaches the marker's outer edge in the threshold image and joins its
+    /// outer border to its surroundings, which is then no quad, while the light inside of
+    /// the black border, a hole of the same dark region, keeps the marker's shape.
+    /// A recording made before this existed has no such field and replays without it
+    /// (`#[serde(default)]` here: false), as it was made.
+    #[serde(default)]
+    pub dark_hole_candidates: bool,
     /// Worker threads for one frame (1 = run on the caller's thread, allocation-free; more:
     /// threshold, border following, decoding and refinement split over a pool, which
     /// allocates). Results do not depend on the number of threads (bit-identical corners).
@@ -247,6 +263,7 @@ impl Default for DetectorParams {
             min_otsu_std_dev: 5.0,
             error_correction_rate: 0.5,
             local_levels_min_clearance: 0.15,
+            local_levels_directional: true,
             min_confidence: 0.0,
             decode_sharpening: 0.25,
             sharpen_max_cell_px: 4.0,
@@ -254,6 +271,7 @@ impl Default for DetectorParams {
             edge_gamma: 1.0,
             edge_ruler: true,
             detect_inverted_marker: false,
+            dark_hole_candidates: true,
             threads: 1,
         }
     }

@@ -137,7 +137,7 @@ impl PassSearch {
         let filter = BorderFilter {
             min_len: min_l,
             max_len: max_l,
-            holes: p.detect_inverted_marker,
+            holes: p.detect_inverted_marker || p.dark_hole_candidates,
             slack: contours::DEFAULT_SLACK,
         };
         match threads.pool {
@@ -155,6 +155,13 @@ impl PassSearch {
         }
         self.quads
             .extract(&self.contours, &lim, &mut self.candidates);
+        if p.dark_hole_candidates && !p.detect_inverted_marker {
+            let e = dark_hole_expansion(pass.win);
+            for c in self.candidates.iter_mut().filter(|c| c.hole) {
+                c.corners = decode::expand_by(&c.corners, e);
+                c.vertices = decode::expand_by(&c.vertices, e);
+            }
+        }
         if pass.level > 0 {
             for c in &mut self.candidates {
                 c.corners = level_corners_to_full(&c.corners, pass.level);
@@ -167,6 +174,17 @@ impl PassSearch {
         self.contours_time = t2 - t1;
         self.quads_time = t2.elapsed();
     }
+}
+
+/// How far (level pixels) the hole border inside a dark-bordered marker's border lies inside
+/// the border's outer border, for a window `win` wide: the threshold marks the dark side of
+/// an edge as far as the window reaches across it with enough light to lower its mean by the
+/// constant, `r − C·(2r + 1)/(W − B)` pixels for a window of radius `r` and a step `W − B`
+/// (1.5 px at `r` 2 for a print's 200 levels, about 1 in a deep shadow).
+fn dark_hole_expansion(win: usize) -> f32 {
+    let r = (win / 2) as f32;
+    let sub: f32 = std::env::var("MLX_HOLE_SUB").ok().and_then(|v| v.parse().ok()).unwrap_or(1.0);
+    (r - sub).max(0.0)
 }
 
 /// Corners of a quad found on pyramid level `k ≥ 1` (centres of its border pixels there) in
