@@ -66,6 +66,8 @@ fn before() -> DetectorParams {
     DetectorParams {
         adaptive_thresh_contrast_rate: 0.0,
         local_levels_min_clearance: 0.0,
+        local_levels_directional: false,
+        dark_hole_candidates: false,
         quad_max_vertices: 0,
         min_size_by_side: false,
         quad_line_corners: false,
@@ -134,3 +136,31 @@ fn glare() {
 const FAINT_FLOOR: f64 = 0.95;
 const SHADOW_FLOOR: f64 = 0.71;
 const GLARE_FLOOR: f64 = 0.9;
+
+/// The shadow stages of 2026-12-25 on their own: hole borders as candidates
+/// (`dark_hole_candidates`) and the directional local-level reading
+/// (`local_levels_directional`), against the defaults without them, on the shadow scenes.
+#[test]
+fn cast_shadows_holes_and_directional_levels() {
+    let scene = |s: u64| {
+        let hard = HardLight {
+            shadow_depth: 0.5 + 0.02 * s as f64,
+            glare: 0.0,
+        };
+        options(s, hard, [20, 235])
+    };
+    let without = DetectorParams {
+        dark_hole_candidates: false,
+        local_levels_directional: false,
+        ..DetectorParams::default()
+    };
+    let (old, n, old_false) = score(&without, scene);
+    let (new, _, new_false) = score(&DetectorParams::default(), scene);
+    println!("shadow stages: {old} → {new} of {n} markers, false {old_false} → {new_false}");
+    assert!(
+        new >= old + SHADOW_STAGES_GAIN,
+        "{old} → {new} of {n} markers"
+    );
+    assert!(new_false <= old_false, "{new_false} false detections");
+}
+const SHADOW_STAGES_GAIN: usize = 1;

@@ -95,7 +95,6 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
     let mut p = DetectorParams {
         threads: a.threads.max(1),
         detect_inverted_marker: a.inverted,
-        dark_hole_candidates: std::env::var("MLX_NO_HOLES").is_err(),
         ..DetectorParams::default()
     };
     if let Some(r) = a.error_correction_rate {
@@ -116,9 +115,6 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
     }
     if let Some(v) = a.local_levels {
         p.local_levels_min_clearance = v;
-    }
-    if std::env::var("MLX_NO_DIR").is_ok() {
-        p.local_levels_directional = false;
     }
     if let Some(v) = a.half_resolution_min_window {
         p.half_resolution_min_window = v;

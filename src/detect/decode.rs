@@ -38,7 +38,7 @@ pub struct DecodeParams {
     /// Candidates whose confidence is below this are rejected.
     pub min_confidence: f32,
     /// When the one-threshold readings find no code, read the cells again against local levels
-    /// (see [`read_bits_local`]); 0 = off, else the clearance every data cell needs there.
+    /// (see [`local_grid`]); 0 = off, else the clearance every data cell needs there.
     pub local_levels_min_clearance: f32,
     /// When the local-level reading finds no code either, read the cells once more against
     /// levels constant along one direction ([`directional_bits`]).
@@ -674,7 +674,8 @@ fn otsu(v: &[f32], min_std: f32) -> Option<f32> {
     Some(thr)
 }
 
-/// [`decode`] against local levels ([`read_bits_local`]), each size read once.
+/// [`decode`] against local levels ([`local_grid`]), each size read once: the Coons reading,
+/// then, when that matches nothing, the directional one.
 fn decode_local(
     img: ImageView<'_>,
     h: &SquareToQuad,
@@ -724,38 +725,15 @@ fn decode_local(
     best
 }
 
-/// Smallest cell (px) read against local levels ([`read_bits_local`]).
+/// Smallest cell (px) read against local levels ([`local_grid`]).
 const LOCAL_MIN_CELL_PX: f32 = 3.0;
 /// Least step from border to quiet zone, as a fraction of the largest step round the marker.
 const LOCAL_MIN_CONTRAST_RATIO: f32 = 0.12;
 /// How far beyond its level a cell may read against local levels, in half-contrasts.
 const LOCAL_MAX_EXCESS: f32 = 2.0;
 
-/// Read the grid against levels that vary across the marker, for light that changes within
-/// it: a cast shadow's edge across the marker, or a glare spot whose side is clipped white.
-/// One threshold for all cells (Otsu in [`classify`]) then splits the border itself (the lit
-/// black reads white against the shadowed white, or the black under the glare reads white),
-/// so the marker fails the border test although each cell is clear against its neighbours.
-///
-/// The black level is known all round the marker: the border cells. The white level is read
-/// just outside, in the quiet zone (a ring one cell wide around the border, which an ArUco
-/// print needs for its outer contour). Each is carried inside by a Coons
-/// patch (the bilinear blend of the four sides, exact for levels that vary linearly, and close
-/// for a straight shadow edge), and a cell is white when it is above the mean of its two levels.
-/// Without a global split to lean on, a candidate must be clear-cut to pass: every border cell
-/// at least `min_std_dev` darker than the quiet zone beside it, and every data cell at least
-/// `local_levels_min_clearance` of the local half-contrast away from its threshold (clutter
-/// that happens to form a code has grey cells). Dark-bordered markers only.
-fn read_bits_local(
-    img: ImageView<'_>,
-    h: &SquareToQuad,
-    n: usize,
-    p: &DecodeParams,
-) -> Option<Cells> {
-    read_bits_local_why(img, h, n, p).ok()
-}
-
-/// Why [`read_bits_local`] refused a candidate (loss accounting, [`diagnose_local`]).
+/// Why the local-level reading ([`local_grid`], [`coons_bits`], [`directional_bits`]) refused a
+/// candidate (loss accounting, [`diagnose_local`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LocalRefusal {
     /// The grid does not fit, or the quad has no homography.
@@ -774,20 +752,20 @@ pub enum LocalRefusal {
     Excess,
 }
 
-/// [`read_bits_local`], saying why it refused.
-fn read_bits_local_why(
-    img: ImageView<'_>,
-    h: &SquareToQuad,
-    n: usize,
-    p: &DecodeParams,
-) -> Result<Cells, LocalRefusal> {
-    let mut cells = [0f32; MAX_GRID * MAX_GRID];
-    local_grid(img, h, n, p, &mut cells)?;
-    coons_bits(&cells, n, p)
-}
-
-/// The cells of the `(m + 2)²` grid of `h`'s quad grown by its quiet zone (`m = n + 2·border`)
-/// into `cells`, when the marker passes the border tests of [`read_bits_local`].
+/// Read the `(m + 2)²` grid (the marker and its quiet zone) for decoding against levels that
+/// vary across the marker, for light that changes within it: a cast shadow's edge across the marker, or a glare spot whose side is clipped white.
+/// One threshold for all cells (Otsu in [`classify`]) then splits the border itself (the lit
+/// black reads white against the shadowed white, or the black under the glare reads white),
+/// so the marker fails the border test although each cell is clear against its neighbours.
+///
+/// The black level is known all round the marker: the border cells. The white level is read
+/// just outside, in the quiet zone (a ring one cell wide around the border, which an ArUco
+/// print needs for its outer contour). Each is carried inside ([`coons_bits`],
+/// [`directional_bits`]), and a cell is white when it is above the mean of its two levels.
+/// Without a global split to lean on, a candidate must be clear-cut to pass: every border cell
+/// at least `min_std_dev` darker than the quiet zone beside it, and every data cell at least
+/// `local_levels_min_clearance` of the local half-contrast away from its threshold (clutter
+/// that happens to form a code has grey cells). Dark-bordered markers only.
 fn local_grid(
     img: ImageView<'_>,
     h: &SquareToQuad,
@@ -858,9 +836,7 @@ fn local_grid(
             hi_step = hi_step.max(white - black);
         }
     }
-    static RATIO: std::sync::OnceLock<f32> = std::sync::OnceLock::new();
-    let ratio = *RATIO.get_or_init(|| std::env::var("MLX_STEP_RATIO").ok().and_then(|v| v.parse().ok()).unwrap_or(LOCAL_MIN_CONTRAST_RATIO));
-    if lo_step.is_nan() || lo_step < ratio * hi_step {
+    if lo_step.is_nan() || lo_step < LOCAL_MIN_CONTRAST_RATIO * hi_step {
         return Err(LocalRefusal::StepRatio);
     }
     for k in 1..=m {
@@ -990,7 +966,11 @@ fn directional_bits(
     let ring_len = 4 * (m - 1);
     let mut mid = [0f32; 4 * MAX_GRID];
     let mut half = [0f32; 4 * MAX_GRID];
-    for (k, (md, hf)) in mid[..ring_len].iter_mut().zip(&mut half[..ring_len]).enumerate() {
+    for (k, (md, hf)) in mid[..ring_len]
+        .iter_mut()
+        .zip(&mut half[..ring_len])
+        .enumerate()
+    {
         let (r, c) = ring_cell(k, m);
         // Grid (m + 2) coordinates of the border cell and of its outer neighbours.
         let (gr, gc) = (r + 1, c + 1);
@@ -1030,7 +1010,11 @@ fn directional_bits(
                 continue;
             };
             // The end that is not this cell: the farther one.
-            let far = if dist2(e1, pt) > dist2(e2, pt) { e1 } else { e2 };
+            let far = if dist2(e1, pt) > dist2(e2, pt) {
+                e1
+            } else {
+                e2
+            };
             let mj = ring_value(mid, far, m);
             cost += (mi - mj).abs() / (mi + mj).max(1.0);
         }
@@ -1142,7 +1126,7 @@ fn ring_value(v: &[f32], q: [f32; 2], m: usize) -> f32 {
     v[i0] + (v[i1] - v[i0]) * f
 }
 
-/// The local-level reading of `corners` ([`read_bits_local`], or [`directional_bits`] when
+/// The local-level reading of `corners` ([`coons_bits`], or [`directional_bits`] when
 /// `directional`) against `d`: the corrected bits
 /// of the nearest code (and whether that is within the correction limit), or why the reading
 /// was refused. For loss accounting (`examples/loss_stages.rs`); not on the hot path.
@@ -1162,7 +1146,9 @@ pub fn diagnose_local(
         coons_bits(&grid, d.marker_size, p)?
     };
     let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
-    let hamming = d.identify(cells.code, u32::MAX).map_or(u32::MAX, |m| m.hamming);
+    let hamming = d
+        .identify(cells.code, u32::MAX)
+        .map_or(u32::MAX, |m| m.hamming);
     Ok((hamming, hamming <= max_err))
 }
 
@@ -1185,6 +1171,84 @@ mod tests {
             );
         }
         assert!(SquareToQuad::new(&[[0.0, 0.0]; 4]).is_none());
+    }
+
+    fn local_params() -> DecodeParams {
+        DecodeParams {
+            border_bits: 1,
+            samples_per_cell: 2,
+            margin: 0.2,
+            max_border_error_rate: 0.04,
+            min_std_dev: 5.0,
+            error_correction_rate: 0.5,
+            detect_inverted: false,
+            min_confidence: 0.0,
+            local_levels_min_clearance: 0.15,
+            local_levels_directional: true,
+            sharpening: 0.0,
+            sharpen_max_cell_px: 4.0,
+        }
+    }
+
+    /// The `(m + 2)²` cells of a 4x4 marker `code` (bit r·4 + c, 1 white) with its border and
+    /// quiet zone, ink 20 and paper 235 lit by `light(u, v)` at each cell's centre (grid units).
+    fn lit_cells(code: u64, light: impl Fn(f32, f32) -> f32) -> [f32; MAX_GRID * MAX_GRID] {
+        let (n, m) = (4usize, 6usize);
+        let mg = m + 2;
+        let mut cells = [0f32; MAX_GRID * MAX_GRID];
+        for r in 0..mg {
+            for c in 0..mg {
+                let ring = r == 0 || c == 0 || r == mg - 1 || c == mg - 1;
+                let border = !ring && (r == 1 || c == 1 || r == m || c == m);
+                let white = ring || (!border && code >> ((r - 2) * n + (c - 2)) & 1 == 1);
+                let rho = if white { 235.0 } else { 20.0 };
+                cells[r * mg + c] = rho * light(c as f32 + 0.5, r as f32 + 0.5);
+            }
+        }
+        cells
+    }
+
+    #[test]
+    fn a_diagonal_shadow_edge_reads_along_its_direction_not_through_the_coons_patch() {
+        let p = local_params();
+        // A shadow's edge across the marker at 45°: 30 % of the light below and right of it.
+        let code = 0b1011_0010_1101_0110u64;
+        let cells = lit_cells(code, |u, v| if u + v < 7.3 { 1.0 } else { 0.3 });
+        // The Coons patch carries the lit sides' levels into the shadowed corner and back.
+        assert!(coons_bits(&cells, 4, &p).map(|c| c.code) != Ok(code));
+        let got = directional_bits(&cells, 4, &p).unwrap();
+        assert_eq!(got.code, code);
+        assert!(got.clean > 0.8 * got.cells as f32, "{}", got.clean);
+        // Uniform light: both read it; a grey data cell (a cell on the threshold) is refused.
+        let flat = lit_cells(code, |_, _| 0.8);
+        assert_eq!(coons_bits(&flat, 4, &p).unwrap().code, code);
+        assert_eq!(directional_bits(&flat, 4, &p).unwrap().code, code);
+        let mut grey = flat;
+        grey[3 * 8 + 3] = 0.8 * 127.5;
+        assert_eq!(
+            directional_bits(&grey, 4, &p).map(|c| c.code),
+            Err(LocalRefusal::Unclear)
+        );
+    }
+
+    #[test]
+    fn chords_end_on_the_ring_and_ring_values_interpolate() {
+        let m = 6;
+        // Horizontal line through a data cell: ends on the left and right sides.
+        let (a, b, t) = chord([2.5, 3.5], [1.0, 0.0], m).unwrap();
+        assert_eq!((a, b), ([0.5, 3.5], [5.5, 3.5]));
+        assert!((t - 0.4).abs() < 1e-6);
+        // Ring positions clockwise from the top-left cell.
+        assert_eq!(ring_cell(0, m), (0, 0));
+        assert_eq!(ring_cell(5, m), (0, 5));
+        assert_eq!(ring_cell(10, m), (5, 5));
+        assert_eq!(ring_cell(15, m), (5, 0));
+        assert_eq!(ring_cell(19, m), (1, 0));
+        let v: Vec<f32> = (0..20).map(|k| k as f32).collect();
+        assert_eq!(ring_value(&v, [0.5, 0.5], m), 0.0);
+        assert_eq!(ring_value(&v, [3.0, 0.5], m), 2.5);
+        assert_eq!(ring_value(&v, [5.5, 3.0], m), 7.5);
+        assert_eq!(ring_value(&v, [0.5, 3.5], m), 17.0);
     }
 
     #[test]

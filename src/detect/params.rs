@@ -162,7 +162,7 @@ pub struct DetectorParams {
     pub error_correction_rate: f64,
     /// When a candidate does not decode against one threshold, read it again against black and
     /// white levels that vary across it (the border cells and the quiet zone, for a shadow
-    /// edge or glare across the marker; `decode::read_bits_local`), accepting it only if every
+    /// edge or glare across the marker; `decode::local_grid`), accepting it only if every
     /// data cell is at least this fraction of the local half-contrast from its threshold.
     /// 0 = off. Default 0.15 (`scripts/hard_light.py --count 40`: shadows 0.685 → 0.710,
     /// glare 0.855 → 0.880, no false detection; the standard sets 0.972 → 0.974 and 0.940,
@@ -173,7 +173,9 @@ pub struct DetectorParams {
     pub local_levels_min_clearance: f64,
     /// With local levels on, a candidate they do not decode is read once more against levels
     /// constant along one direction across the marker, the one along which the border's
-    /// levels agree (a cast shadow's edge at any angle; `decode::directional_bits`).
+    /// levels agree (a cast shadow's edge at any angle; `decode::directional_bits`). With
+    /// `dark_hole_candidates`, `scripts/hard_light.py --count 40` shadows 0.765 → 0.800 (holes
+    /// on, same run), no false detection, about 1 % of the detection time.
     /// A recording made before this existed has no such field and replays without it
     /// (`#[serde(default)]` here: false), as it was made.
     #[serde(default)]
@@ -222,7 +224,9 @@ pub struct DetectorParams {
     /// marker's edge is, `search::dark_hole_expansion`): a cast shadow's edge or a glare spot's
     /// clipped side reaches the marker's outer edge in the threshold image and joins its
     /// outer border to its surroundings, which is then no quad, while the light inside of
-    /// the black border, a hole of the same dark region, keeps the marker's shape.
+    /// the black border, a hole of the same dark region, keeps the marker's shape. Only holes
+    /// of wide enough borders, and not just inside a quad already found (`search.rs`).
+    /// `scripts/hard_light.py --count 40`: shadows 0.715 → 0.765 (directional reading off).
     /// A recording made before this existed has no such field and replays without it
     /// (`#[serde(default)]` here: false), as it was made.
     #[serde(default)]
@@ -479,6 +483,7 @@ mod tests {
         let live = DetectorParams::default();
         assert!(live.edge_ruler && live.decode_sharpening > 0.0);
         assert!(live.local_levels_min_clearance > 0.0);
+        assert!(live.local_levels_directional && live.dark_hole_candidates);
         assert!(live.adaptive_thresh_contrast_rate > 0.0);
         assert!(live.quad_max_vertices > 4 && live.min_size_by_side && live.quad_line_corners);
         // An older recording's detector: every field it knew, none of the newer ones.
@@ -491,6 +496,8 @@ mod tests {
             "quad_max_vertices",
             "min_size_by_side",
             "quad_line_corners",
+            "local_levels_directional",
+            "dark_hole_candidates",
         ] {
             old.as_object_mut().unwrap().remove(k);
         }
@@ -498,6 +505,7 @@ mod tests {
         assert!(!old.edge_ruler);
         assert_eq!(old.decode_sharpening, 0.0);
         assert_eq!(old.local_levels_min_clearance, 0.0);
+        assert!(!old.local_levels_directional && !old.dark_hole_candidates);
         assert_eq!(old.adaptive_thresh_contrast_rate, 0.0);
         // OpenCV's quad test: exactly four vertices, a contour length limit, vertex corners.
         assert_eq!(old.quad_max_vertices, 0);

@@ -63,6 +63,9 @@ pub struct PassSearch {
     threshold: Threshold,
     contours: Contours,
     quads: Quads,
+    /// The hole borders of a pass with [`DetectorParams::dark_hole_candidates`], fitted after
+    /// the outer borders (see [`PassSearch::run`]).
+    holes: Vec<contours::Contour>,
     pub candidates: Vec<Candidate>,
     pub threshold_time: Duration,
     pub contours_time: Duration,
@@ -153,14 +156,39 @@ impl PassSearch {
         if let Some(d) = debug {
             d.contours(pass_no, src, &self.contours);
         }
-        self.quads
-            .extract(&self.contours, &lim, &mut self.candidates);
         if p.dark_hole_candidates && !p.detect_inverted_marker {
+            // Outer borders first; then the holes, but not those that lie just inside an
+            // outer border that is already a quad: a marker whose outer border was found
+            // gives nothing more through its hole (measured: fitting and decoding every hole
+            // cost 14 % of the detection time on the 640x480 set), and moved out to the edge
+            // its hole would read the same cells again.
+            self.holes.clear();
+            let list = &mut self.contours.contours;
+            self.holes.extend(list.iter().filter(|c| c.hole).cloned());
+            list.retain(|c| !c.hole);
+            self.quads
+                .extract(&self.contours, &lim, &mut self.candidates);
+            let r = (pass.win / 2) as f32;
+            let outer = self.candidates.len();
+            let pts = &self.contours.points;
+            let cands = &self.candidates;
+            let min_hole = min_dark_hole_len(r);
+            self.holes.retain(|h| {
+                h.range.len() >= min_hole
+                    && !inside_found(&pts[h.range.clone()], &cands[..outer], r + 2.0)
+            });
+            std::mem::swap(&mut self.contours.contours, &mut self.holes);
+            self.quads
+                .extract(&self.contours, &lim, &mut self.candidates);
+            std::mem::swap(&mut self.contours.contours, &mut self.holes);
             let e = dark_hole_expansion(pass.win);
-            for c in self.candidates.iter_mut().filter(|c| c.hole) {
+            for c in &mut self.candidates[outer..] {
                 c.corners = decode::expand_by(&c.corners, e);
                 c.vertices = decode::expand_by(&c.vertices, e);
             }
+        } else {
+            self.quads
+                .extract(&self.contours, &lim, &mut self.candidates);
         }
         if pass.level > 0 {
             for c in &mut self.candidates {
@@ -176,15 +204,67 @@ impl PassSearch {
     }
 }
 
+/// Whether the border `pts` (a hole) lies inside the bounding box of one of the quads `found`,
+/// each of its sides at most `reach` (level pixels) inside the box's.
+fn inside_found(pts: &[[i32; 2]], found: &[Candidate], reach: f32) -> bool {
+    let Some(first) = pts.first() else {
+        return false;
+    };
+    let mut b = [first[0], first[0], first[1], first[1]];
+    for q in pts {
+        b = [
+            b[0].min(q[0]),
+            b[1].max(q[0]),
+            b[2].min(q[1]),
+            b[3].max(q[1]),
+        ];
+    }
+    let b = b.map(|v| v as f32);
+    found.iter().any(|c| {
+        let v = &c.vertices;
+        let x0 = v.iter().map(|p| p[0]).fold(f32::INFINITY, f32::min);
+        let x1 = v.iter().map(|p| p[0]).fold(f32::NEG_INFINITY, f32::max);
+        let y0 = v.iter().map(|p| p[1]).fold(f32::INFINITY, f32::min);
+        let y1 = v.iter().map(|p| p[1]).fold(f32::NEG_INFINITY, f32::max);
+        let within = |o: f32, h: f32| (0.0..=reach).contains(&(h - o).abs());
+        x0 <= b[0]
+            && x1 >= b[1]
+            && y0 <= b[2]
+            && y1 >= b[3]
+            && within(x0, b[0])
+            && within(x1, b[1])
+            && within(y0, b[2])
+            && within(y1, b[3])
+    })
+}
+
 /// How far (level pixels) the hole border inside a dark-bordered marker's border lies inside
 /// the border's outer border, for a window `win` wide: the threshold marks the dark side of
 /// an edge as far as the window reaches across it with enough light to lower its mean by the
 /// constant, `r − C·(2r + 1)/(W − B)` pixels for a window of radius `r` and a step `W − B`
 /// (1.5 px at `r` 2 for a print's 200 levels, about 1 in a deep shadow).
+/// The expansion of the hole's corners: `r − 1` (the hole border's pixel centres are one
+/// pixel further in than that; decoding adds the last half pixel to the edge, as for an outer
+/// border). Measured on the `scripts/hard_light.py` shadow set (`r − s` for s = 0.5, 1, 1.5,
+/// 2.5): 0.765, 0.765, 0.765, 0.760, one false detection at 0.5.
 fn dark_hole_expansion(win: usize) -> f32 {
-    let r = (win / 2) as f32;
-    let sub: f32 = std::env::var("MLX_HOLE_SUB").ok().and_then(|v| v.parse().ok()).unwrap_or(1.0);
-    (r - sub).max(0.0)
+    ((win / 2) as f32 - 1.0).max(0.0)
+}
+
+/// Cells (the 6 of a 4x4 marker's side, the fewest any dictionary has) at least this many
+/// windows wide for a hole border to be a candidate (see [`min_dark_hole_len`]).
+const DARK_HOLE_MIN_CELL_WINDOWS: f32 = 1.5;
+
+/// Fewest points of a hole border taken as a dark-bordered marker's candidate, for a window of
+/// radius `r` (level pixels): its border cells at least [`DARK_HOLE_MIN_CELL_WINDOWS`] windows
+/// wide, the hole `2r` narrower than the marker, and `2√2` points per side pixel (a square at
+/// 45°). A narrower border has no light inside in the threshold image (the dark bands of both
+/// its edges meet), and a shorter hole is text or clutter: without this limit clutter's holes
+/// cost 14 % of the detection time (`markerloc bench detect`, the 640x480 set). Measured on the
+/// `scripts/hard_light.py` shadow set, for 0.5, 1, 1.4, 2 and 3 windows: 0.795, 0.795, 0.795,
+/// 0.790, 0.785; time +7 % at 1, +5 % at 1.4 and 2 (same run).
+fn min_dark_hole_len(r: f32) -> usize {
+    (2.83 * (DARK_HOLE_MIN_CELL_WINDOWS * 6.0 * (2.0 * r + 1.0) - 2.0 * r)).max(0.0) as usize
 }
 
 /// Corners of a quad found on pyramid level `k ≥ 1` (centres of its border pixels there) in
