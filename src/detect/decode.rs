@@ -939,15 +939,14 @@ const DIRECTIONS: usize = 16;
 /// (measured: of the shadowed markers whose quads were found and failed to decode, all failed
 /// the Coons reading at their true corners for those two reasons, `examples/loss_stages.rs`).
 ///
-/// Here each border cell gives the local mid-level (its black and the quiet zone's white
-/// beside it) and half-contrast at its place on the ring of border cells. For each of
-/// [`DIRECTIONS`] directions, the line through each border cell along it meets the ring again
-/// on the other side; the direction along which the two ends agree best (least relative
-/// difference of mid-levels, summed over the ring) is the one the light is constant along.
-/// A data cell is then read against the levels where the line through it along that direction
-/// meets the ring, blended by distance. Same acceptance as the Coons reading: every data cell
-/// at least `local_levels_min_clearance` and at most `LOCAL_MAX_EXCESS` half-contrasts from
-/// its threshold.
+/// The black level is known on the ring of border cells, the white one on the ring of quiet
+/// zone cells around it. For each of [`DIRECTIONS`] directions, the line through each border
+/// cell along it meets both rings on both sides; the direction along which the mid-levels
+/// (black and white on the same line) at the two sides agree best is the one the light is
+/// constant along. A data cell is then read against the black and white where the line through
+/// it along that direction meets the rings, blended by distance. Same acceptance as the Coons
+/// reading: every data cell at least `local_levels_min_clearance` and at most
+/// `LOCAL_MAX_EXCESS` half-contrasts from its threshold.
 fn directional_bits(
     cells: &[f32; MAX_GRID * MAX_GRID],
     n: usize,
@@ -960,63 +959,56 @@ fn directional_bits(
         return Err(LocalRefusal::Degenerate);
     }
     let at = |r: usize, c: usize| cells[r * mg + c];
-    // The ring of border cells, clockwise from the top-left one: 4(m − 1) cells, side k
-    // holding positions k(m − 1) .. (k + 1)(m − 1) − 1. Each cell's mid-level and half-contrast
-    // against the quiet zone outside it (corner cells: the mean of their two outer neighbours).
-    let ring_len = 4 * (m - 1);
-    let mut mid = [0f32; 4 * MAX_GRID];
-    let mut half = [0f32; 4 * MAX_GRID];
-    for (k, (md, hf)) in mid[..ring_len]
-        .iter_mut()
-        .zip(&mut half[..ring_len])
-        .enumerate()
-    {
+    // The rings in (m + 2)-grid units (cell (r, c) centred at (c + ½, r + ½)): the border
+    // cells' centres on the square [1.5, m + 0.5]², the quiet zone's on [0.5, m + 1.5]².
+    let inner = Ring {
+        lo: 1.5,
+        hi: m as f32 + 0.5,
+    };
+    let outer = Ring {
+        lo: 0.5,
+        hi: mg as f32 - 0.5,
+    };
+    let mut black = [0f32; 4 * MAX_GRID];
+    let mut white = [0f32; 4 * MAX_GRID];
+    let (nb, nw) = (4 * (m - 1), 4 * (mg - 1));
+    for (k, v) in black[..nb].iter_mut().enumerate() {
         let (r, c) = ring_cell(k, m);
-        // Grid (m + 2) coordinates of the border cell and of its outer neighbours.
-        let (gr, gc) = (r + 1, c + 1);
-        let (mut w, mut nw) = (0f32, 0f32);
-        if r == 0 {
-            w += at(0, gc);
-            nw += 1.0;
-        }
-        if r == m - 1 {
-            w += at(mg - 1, gc);
-            nw += 1.0;
-        }
-        if c == 0 {
-            w += at(gr, 0);
-            nw += 1.0;
-        }
-        if c == m - 1 {
-            w += at(gr, mg - 1);
-            nw += 1.0;
-        }
-        let white = w / nw.max(1.0);
-        let black = at(gr, gc);
-        *md = 0.5 * (white + black);
-        *hf = 0.5 * (white - black);
+        *v = at(r + 1, c + 1);
     }
-    let (mid, half) = (&mid[..ring_len], &half[..ring_len]);
-    // The light's direction: the one whose lines' two ends on the ring agree best.
+    for (k, v) in white[..nw].iter_mut().enumerate() {
+        let (r, c) = ring_cell(k, mg);
+        *v = at(r, c);
+    }
+    let (black, white) = (&black[..nb], &white[..nw]);
+    // The levels on the line through `pt` along `d`: black and white at its backward and
+    // forward ends, and where `pt` lies between them on each ring.
+    let levels = |pt: [f32; 2], d: [f32; 2]| -> Option<[f32; 6]> {
+        let (b1, b2, tb) = inner.chord(pt, d)?;
+        let (w1, w2, tw) = outer.chord(pt, d)?;
+        Some([
+            inner.value(black, b1),
+            inner.value(black, b2),
+            tb,
+            outer.value(white, w1),
+            outer.value(white, w2),
+            tw,
+        ])
+    };
+    // The light's direction: the one whose lines' two ends agree best.
     let mut best = (f32::INFINITY, [1.0f32, 0.0]);
     for k in 0..DIRECTIONS {
         let a = std::f32::consts::PI * k as f32 / DIRECTIONS as f32;
         let d = [a.cos(), a.sin()];
         let mut cost = 0f32;
-        for (i, &mi) in mid.iter().enumerate() {
+        for i in 0..nb {
             let (r, c) = ring_cell(i, m);
-            let pt = [c as f32 + 0.5, r as f32 + 0.5];
-            let Some((e1, e2, _)) = chord(pt, d, m) else {
+            let pt = [c as f32 + 1.5, r as f32 + 1.5];
+            let Some([b1, b2, _, w1, w2, _]) = levels(pt, d) else {
                 continue;
             };
-            // The end that is not this cell: the farther one.
-            let far = if dist2(e1, pt) > dist2(e2, pt) {
-                e1
-            } else {
-                e2
-            };
-            let mj = ring_value(mid, far, m);
-            cost += (mi - mj).abs() / (mi + mj).max(1.0);
+            let (m1, m2) = (b1 + w1, b2 + w2);
+            cost += (m1 - m2).abs() / (m1 + m2).max(1.0);
         }
         if cost < best.0 {
             best = (cost, d);
@@ -1027,14 +1019,15 @@ fn directional_bits(
     let mut clean = (m * m - n * n) as f32;
     for r in 0..n {
         for c in 0..n {
-            let pt = [(c + b) as f32 + 0.5, (r + b) as f32 + 0.5];
-            let (e1, e2, t) = chord(pt, d, m).ok_or(LocalRefusal::Degenerate)?;
-            let thr = ring_value(mid, e1, m) * (1.0 - t) + ring_value(mid, e2, m) * t;
-            let hc = ring_value(half, e1, m) * (1.0 - t) + ring_value(half, e2, m) * t;
+            let (gr, gc) = (r + b + 1, c + b + 1);
+            let pt = [gc as f32 + 0.5, gr as f32 + 0.5];
+            let [b1, b2, tb, w1, w2, tw] = levels(pt, d).ok_or(LocalRefusal::Degenerate)?;
+            let (lo, hi) = (b1 + (b2 - b1) * tb, w1 + (w2 - w1) * tw);
+            let hc = 0.5 * (hi - lo);
             if hc.is_nan() || hc < 0.5 * p.min_std_dev.max(1.0) {
                 return Err(LocalRefusal::Contrast);
             }
-            let dv = (at(r + b + 1, c + b + 1) - thr) / hc;
+            let dv = (at(gr, gc) - (lo + hc)) / hc;
             if !(dv.abs() >= p.local_levels_min_clearance) {
                 return Err(LocalRefusal::Unclear);
             }
@@ -1055,75 +1048,84 @@ fn directional_bits(
     })
 }
 
-/// Row and column (m-grid) of position `k` on the ring of border cells, clockwise from the
-/// top-left cell: along the top, down the right side, back along the bottom, up the left.
-fn ring_cell(k: usize, m: usize) -> (usize, usize) {
-    let s = m - 1;
-    match k / s {
+/// Row and column of position `k` on the ring of the outermost cells of an `s × s` grid,
+/// clockwise from the top-left cell: along the top, down the right side, back along the
+/// bottom, up the left (4(s − 1) positions).
+fn ring_cell(k: usize, s: usize) -> (usize, usize) {
+    let e = s - 1;
+    match k / e {
         0 => (0, k),
-        1 => (k - s, s),
-        2 => (s, s - (k - 2 * s)),
-        _ => (s - (k - 3 * s), 0),
+        1 => (k - e, e),
+        2 => (e, e - (k - 2 * e)),
+        _ => (e - (k - 3 * e), 0),
     }
 }
 
-fn dist2(a: [f32; 2], b: [f32; 2]) -> f32 {
-    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
+/// A ring of cells whose centres lie on the square `[lo, hi]²` (grid units, one cell apart),
+/// its values in [`ring_cell`] order.
+#[derive(Clone, Copy)]
+struct Ring {
+    lo: f32,
+    hi: f32,
 }
 
-/// Where the line through `pt` along `d` leaves the square of the border cells' centres
-/// (`[0.5, m − 0.5]²`, m-grid units) backwards and forwards, and how far `pt` is from the first
-/// end towards the second (0..=1).
-fn chord(pt: [f32; 2], d: [f32; 2], m: usize) -> Option<([f32; 2], [f32; 2], f32)> {
-    let (lo, hi) = (0.5f32, m as f32 - 0.5);
-    // Slab intersection: the parameter range of the line inside the square.
-    let (mut t0, mut t1) = (f32::NEG_INFINITY, f32::INFINITY);
-    for k in 0..2 {
-        if d[k].abs() < 1e-6 {
-            if pt[k] < lo - 1e-4 || pt[k] > hi + 1e-4 {
-                return None;
+impl Ring {
+    /// Where the line through `pt` (inside the square) along `d` leaves the square backwards
+    /// and forwards, and how far `pt` is from the first end towards the second (0..=1).
+    fn chord(&self, pt: [f32; 2], d: [f32; 2]) -> Option<([f32; 2], [f32; 2], f32)> {
+        let (lo, hi) = (self.lo, self.hi);
+        // Slab intersection: the parameter range of the line inside the square.
+        let (mut t0, mut t1) = (f32::NEG_INFINITY, f32::INFINITY);
+        for k in 0..2 {
+            if d[k].abs() < 1e-6 {
+                if pt[k] < lo - 1e-4 || pt[k] > hi + 1e-4 {
+                    return None;
+                }
+                continue;
             }
-            continue;
+            let (a, c) = ((lo - pt[k]) / d[k], (hi - pt[k]) / d[k]);
+            t0 = t0.max(a.min(c));
+            t1 = t1.min(a.max(c));
         }
-        let (a, c) = ((lo - pt[k]) / d[k], (hi - pt[k]) / d[k]);
-        t0 = t0.max(a.min(c));
-        t1 = t1.min(a.max(c));
+        if !(t0 <= t1 && t0.is_finite() && t1.is_finite()) {
+            return None;
+        }
+        let e = |t: f32| {
+            [
+                (pt[0] + t * d[0]).clamp(lo, hi),
+                (pt[1] + t * d[1]).clamp(lo, hi),
+            ]
+        };
+        let span = t1 - t0;
+        let t = if span > 1e-6 { -t0 / span } else { 0.5 };
+        Some((e(t0), e(t1), t.clamp(0.0, 1.0)))
     }
-    if !(t0 <= t1 && t0.is_finite() && t1.is_finite()) {
-        return None;
-    }
-    let e = |t: f32| {
-        [
-            (pt[0] + t * d[0]).clamp(lo, hi),
-            (pt[1] + t * d[1]).clamp(lo, hi),
-        ]
-    };
-    let span = t1 - t0;
-    let t = if span > 1e-6 { -t0 / span } else { 0.5 };
-    Some((e(t0), e(t1), t.clamp(0.0, 1.0)))
-}
 
-/// The ring values `v` (one per border cell, [`ring_cell`] order) at the point `q` of the
-/// border cells' square, linear between the two cells it lies between.
-fn ring_value(v: &[f32], q: [f32; 2], m: usize) -> f32 {
-    let (lo, hi) = (0.5f32, m as f32 - 0.5);
-    let s = (m - 1) as f32;
-    let len = v.len();
-    // Arc length along the ring from the top-left cell's centre, clockwise.
-    let pos = if (q[1] - lo).abs() < 1e-3 {
-        q[0] - lo
-    } else if (q[0] - hi).abs() < 1e-3 {
-        s + (q[1] - lo)
-    } else if (q[1] - hi).abs() < 1e-3 {
-        2.0 * s + (hi - q[0])
-    } else {
-        3.0 * s + (hi - q[1])
-    };
-    let pos = pos.clamp(0.0, len as f32);
-    let i0 = (pos as usize).min(len - 1);
-    let f = pos - i0 as f32;
-    let i1 = (i0 + 1) % len;
-    v[i0] + (v[i1] - v[i0]) * f
+    /// The ring's values `v` at the point `q` of its square, linear between the two cells it
+    /// lies between.
+    fn value(&self, v: &[f32], q: [f32; 2]) -> f32 {
+        let (lo, hi) = (self.lo, self.hi);
+        let s = hi - lo;
+        let len = v.len();
+        if len == 0 {
+            return f32::NAN;
+        }
+        // Arc length along the ring from the top-left cell's centre, clockwise.
+        let pos = if (q[1] - lo).abs() < 1e-3 {
+            q[0] - lo
+        } else if (q[0] - hi).abs() < 1e-3 {
+            s + (q[1] - lo)
+        } else if (q[1] - hi).abs() < 1e-3 {
+            2.0 * s + (hi - q[0])
+        } else {
+            3.0 * s + (hi - q[1])
+        };
+        let pos = pos.clamp(0.0, len as f32);
+        let i0 = (pos as usize).min(len - 1);
+        let f = pos - i0 as f32;
+        let i1 = (i0 + 1) % len;
+        v[i0] + (v[i1] - v[i0]) * f
+    }
 }
 
 /// The local-level reading of `corners` ([`coons_bits`], or [`directional_bits`] when
@@ -1234,10 +1236,12 @@ mod tests {
     #[test]
     fn chords_end_on_the_ring_and_ring_values_interpolate() {
         let m = 6;
+        let ring = Ring { lo: 0.5, hi: 5.5 };
         // Horizontal line through a data cell: ends on the left and right sides.
-        let (a, b, t) = chord([2.5, 3.5], [1.0, 0.0], m).unwrap();
+        let (a, b, t) = ring.chord([2.5, 3.5], [1.0, 0.0]).unwrap();
         assert_eq!((a, b), ([0.5, 3.5], [5.5, 3.5]));
         assert!((t - 0.4).abs() < 1e-6);
+        assert!(ring.chord([9.0, 3.5], [0.0, 1.0]).is_none());
         // Ring positions clockwise from the top-left cell.
         assert_eq!(ring_cell(0, m), (0, 0));
         assert_eq!(ring_cell(5, m), (0, 5));
@@ -1245,10 +1249,10 @@ mod tests {
         assert_eq!(ring_cell(15, m), (5, 0));
         assert_eq!(ring_cell(19, m), (1, 0));
         let v: Vec<f32> = (0..20).map(|k| k as f32).collect();
-        assert_eq!(ring_value(&v, [0.5, 0.5], m), 0.0);
-        assert_eq!(ring_value(&v, [3.0, 0.5], m), 2.5);
-        assert_eq!(ring_value(&v, [5.5, 3.0], m), 7.5);
-        assert_eq!(ring_value(&v, [0.5, 3.5], m), 17.0);
+        assert_eq!(ring.value(&v, [0.5, 0.5]), 0.0);
+        assert_eq!(ring.value(&v, [3.0, 0.5]), 2.5);
+        assert_eq!(ring.value(&v, [5.5, 3.0]), 7.5);
+        assert_eq!(ring.value(&v, [0.5, 3.5]), 17.0);
     }
 
     #[test]
