@@ -133,8 +133,8 @@ fn glare() {
 // Measured (16 scenes each, 80 markers; `cargo test --release --test detect_hard_light --
 // --nocapture`, 2026-12-25, the contrast-relative constant on by default): faint 0.700 before,
 // 0.963 now; shadows 0.700, 0.713; glare 0.887, 0.950; no false detection either way. With the
-// hole candidates and the directional reading (branch `shadow`, same day): shadows 0.787
-// (63 markers, 57 without those two stages), glare 0.963, faint 0.963, no false detection.
+// hole candidates and the directional reading (branch `shadow`, same day): shadows 0.812
+// (65 markers, 57 without those two stages), glare 0.963, faint 0.963, no false detection.
 const FAINT_FLOOR: f64 = 0.95;
 const SHADOW_FLOOR: f64 = 0.78;
 const GLARE_FLOOR: f64 = 0.9;
@@ -166,5 +166,5 @@ fn cast_shadows_holes_and_directional_levels() {
     assert!(new_false <= old_false, "{new_false} false detections");
 }
 /// Markers the two shadow stages must add on the 80 of [`cast_shadows_holes_and_directional_levels`]
-/// (measured: 6).
-const SHADOW_STAGES_GAIN: usize = 5;
+/// (measured: 8).
+const SHADOW_STAGES_GAIN: usize = 6;

@@ -908,10 +908,11 @@ fn coons_bits(
             let d = (v - (black + half)) / half;
             // Clear of the threshold, and not far beyond either level (a cell much darker
             // than the border or much lighter than the quiet zone is not the print's).
-            if !(d.abs() >= p.local_levels_min_clearance) {
+            let away = d.abs();
+            if away.is_nan() || away < p.local_levels_min_clearance {
                 return Err(LocalRefusal::Unclear);
             }
-            if !(d.abs() <= LOCAL_MAX_EXCESS) {
+            if away > LOCAL_MAX_EXCESS {
                 return Err(LocalRefusal::Excess);
             }
             clean += d.abs().min(1.0);
@@ -1028,10 +1029,11 @@ fn directional_bits(
                 return Err(LocalRefusal::Contrast);
             }
             let dv = (at(gr, gc) - (lo + hc)) / hc;
-            if !(dv.abs() >= p.local_levels_min_clearance) {
+            let away = dv.abs();
+            if away.is_nan() || away < p.local_levels_min_clearance {
                 return Err(LocalRefusal::Unclear);
             }
-            if !(dv.abs() <= LOCAL_MAX_EXCESS) {
+            if away > LOCAL_MAX_EXCESS {
                 return Err(LocalRefusal::Excess);
             }
             clean += dv.abs().min(1.0);
