@@ -38,8 +38,11 @@ pub struct DecodeParams {
     /// Candidates whose confidence is below this are rejected.
     pub min_confidence: f32,
     /// When the one-threshold readings find no code, read the cells again against local levels
-    /// (see [`read_bits_local`]); 0 = off, else the clearance every data cell needs there.
+    /// (see [`local_grid`]); 0 = off, else the clearance every data cell needs there.
     pub local_levels_min_clearance: f32,
+    /// When the local-level reading finds no code either, read the cells once more against
+    /// levels constant along one direction ([`directional_bits`]).
+    pub local_levels_directional: bool,
     /// Weight of the Laplacian sharpening of the cell means (AprilTag 3's `decode_sharpening`)
     /// in the second reading of a small candidate whose plain reading decoded nothing; 0 = no
     /// second reading.
@@ -671,7 +674,8 @@ fn otsu(v: &[f32], min_std: f32) -> Option<f32> {
     Some(thr)
 }
 
-/// [`decode`] against local levels ([`read_bits_local`]), each size read once.
+/// [`decode`] against local levels ([`local_grid`]), each size read once: the Coons reading,
+/// then, when that matches nothing, the directional one.
 fn decode_local(
     img: ImageView<'_>,
     h: &SquareToQuad,
@@ -681,10 +685,39 @@ fn decode_local(
     let mut best: Option<Decoded> = None;
     let mut last_size = 0usize;
     let mut bits: Option<Cells> = None;
+    let mut cells = [0f32; MAX_GRID * MAX_GRID];
+    let mut grid_ok = false;
     for (di, d) in dicts.iter().enumerate() {
         let n = d.marker_size;
         if n != last_size {
-            bits = read_bits_local(img, h, n, p);
+            grid_ok = local_grid(img, h, n, p, &mut cells).is_ok();
+            bits = if grid_ok {
+                coons_bits(&cells, n, p).ok()
+            } else {
+                None
+            };
+            last_size = n;
+        }
+        try_match(d, di, bits, p, &mut best);
+    }
+    if best.is_some() || !p.local_levels_directional {
+        return best;
+    }
+    // Nothing against the Coons patch: the directional reading ([`directional_bits`]).
+    last_size = 0;
+    let mut have = dicts.last().map_or(0, |d| d.marker_size);
+    for (di, d) in dicts.iter().enumerate() {
+        let n = d.marker_size;
+        if n != last_size {
+            if n != have {
+                grid_ok = local_grid(img, h, n, p, &mut cells).is_ok();
+                have = n;
+            }
+            bits = if grid_ok {
+                directional_bits(&cells, n, p).ok()
+            } else {
+                None
+            };
             last_size = n;
         }
         try_match(d, di, bits, p, &mut best);
@@ -692,38 +725,58 @@ fn decode_local(
     best
 }
 
-/// Smallest cell (px) read against local levels ([`read_bits_local`]).
+/// Smallest cell (px) read against local levels ([`local_grid`]).
 const LOCAL_MIN_CELL_PX: f32 = 3.0;
 /// Least step from border to quiet zone, as a fraction of the largest step round the marker.
 const LOCAL_MIN_CONTRAST_RATIO: f32 = 0.12;
 /// How far beyond its level a cell may read against local levels, in half-contrasts.
 const LOCAL_MAX_EXCESS: f32 = 2.0;
 
-/// Read the grid against levels that vary across the marker, for light that changes within
-/// it: a cast shadow's edge across the marker, or a glare spot whose side is clipped white.
+/// Why the local-level reading ([`local_grid`], [`coons_bits`], [`directional_bits`]) refused a
+/// candidate (loss accounting, [`diagnose_local`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LocalRefusal {
+    /// The grid does not fit, or the quad has no homography.
+    Degenerate,
+    /// Cells under `LOCAL_MIN_CELL_PX`.
+    Small,
+    /// Some border step is under `LOCAL_MIN_CONTRAST_RATIO` of the largest.
+    StepRatio,
+    /// Some border cell is not `min_std_dev` darker than the quiet zone beside it.
+    Step,
+    /// The local half-contrast at a data cell is too small.
+    Contrast,
+    /// A data cell is within the clearance of its local threshold.
+    Unclear,
+    /// A data cell is beyond `LOCAL_MAX_EXCESS` half-contrasts from its threshold.
+    Excess,
+}
+
+/// Read the `(m + 2)²` grid (the marker and its quiet zone) for decoding against levels that
+/// vary across the marker, for light that changes within it: a cast shadow's edge across the marker, or a glare spot whose side is clipped white.
 /// One threshold for all cells (Otsu in [`classify`]) then splits the border itself (the lit
 /// black reads white against the shadowed white, or the black under the glare reads white),
 /// so the marker fails the border test although each cell is clear against its neighbours.
 ///
 /// The black level is known all round the marker: the border cells. The white level is read
 /// just outside, in the quiet zone (a ring one cell wide around the border, which an ArUco
-/// print needs for its outer contour). Each is carried inside by a Coons
-/// patch (the bilinear blend of the four sides, exact for levels that vary linearly, and close
-/// for a straight shadow edge), and a cell is white when it is above the mean of its two levels.
+/// print needs for its outer contour). Each is carried inside ([`coons_bits`],
+/// [`directional_bits`]), and a cell is white when it is above the mean of its two levels.
 /// Without a global split to lean on, a candidate must be clear-cut to pass: every border cell
 /// at least `min_std_dev` darker than the quiet zone beside it, and every data cell at least
 /// `local_levels_min_clearance` of the local half-contrast away from its threshold (clutter
 /// that happens to form a code has grey cells). Dark-bordered markers only.
-fn read_bits_local(
+fn local_grid(
     img: ImageView<'_>,
     h: &SquareToQuad,
     n: usize,
     p: &DecodeParams,
-) -> Option<Cells> {
+    cells: &mut [f32; MAX_GRID * MAX_GRID],
+) -> Result<(), LocalRefusal> {
     let b = p.border_bits;
     let m = n + 2 * b;
     if m + 2 > MAX_GRID || n == 0 || n > 8 {
-        return None;
+        return Err(LocalRefusal::Degenerate);
     }
     // Cells of at least LOCAL_MIN_CELL_PX: smaller ones blur into the quiet zone, and the
     // levels read there are the neighbours' (measured: a 13 px clutter blob under glare
@@ -741,7 +794,7 @@ fn read_bits_local(
         })
         .fold(f32::INFINITY, f32::min);
     if side.is_nan() || side < LOCAL_MIN_CELL_PX * m as f32 {
-        return None;
+        return Err(LocalRefusal::Small);
     }
     // The grid with its ring: cells of the (m + 2)-grid on the quad grown by one cell each way.
     let e = 1.0 / m as f32;
@@ -751,9 +804,8 @@ fn read_bits_local(
         h.map(1.0 + e, 1.0 + e),
         h.map(-e, 1.0 + e),
     ];
-    let g = SquareToQuad::new(&grown)?;
+    let g = SquareToQuad::new(&grown).ok_or(LocalRefusal::Degenerate)?;
     let mg = m + 2;
-    let mut cells = [0f32; MAX_GRID * MAX_GRID];
     read_cells(
         img,
         &g,
@@ -768,7 +820,6 @@ fn read_bits_local(
     let last = mg - 1;
     // Black along the four sides of the m-grid (grid rows/cols 1 and m in the ring grid),
     // white along the ring (rows/cols 0 and m + 1), both indexed by ring-grid position.
-    let mut clean = 0f32;
     // Border test: each border cell darker than the quiet zone next to it, by at least
     // `LOCAL_MIN_CONTRAST_RATIO` of the largest such step (light is multiplicative: a shadow
     // scales both levels, so the step stays a fair part of the lit one; dark clutter next to
@@ -786,7 +837,7 @@ fn read_bits_local(
         }
     }
     if lo_step.is_nan() || lo_step < LOCAL_MIN_CONTRAST_RATIO * hi_step {
-        return None;
+        return Err(LocalRefusal::StepRatio);
     }
     for k in 1..=m {
         for (black, white) in [
@@ -796,10 +847,25 @@ fn read_bits_local(
             (at(k, m), at(k, last)),
         ] {
             if white - black < p.min_std_dev.max(1.0) || white.is_nan() || black.is_nan() {
-                return None;
+                return Err(LocalRefusal::Step);
             }
         }
     }
+    Ok(())
+}
+
+/// Classify the data cells of a [`local_grid`] against levels carried inside by a Coons patch.
+fn coons_bits(
+    cells: &[f32; MAX_GRID * MAX_GRID],
+    n: usize,
+    p: &DecodeParams,
+) -> Result<Cells, LocalRefusal> {
+    let b = p.border_bits;
+    let m = n + 2 * b;
+    let mg = m + 2;
+    let at = |r: usize, c: usize| cells[r * mg + c];
+    let last = mg - 1;
+    let mut clean = 0f32;
     // Corner cells of the ring carry nothing useful (two sides meet there): the patch's
     // corners are the m-grid's corner cells (black) and the ring cells diagonal to them,
     // replaced by the mean of their two side neighbours.
@@ -836,14 +902,18 @@ fn read_bits_local(
             let white = coons(&white_side, m + 1, gr + 1, gc + 1);
             let half = 0.5 * (white - black);
             if half.is_nan() || half < 0.5 * p.min_std_dev.max(1.0) {
-                return None;
+                return Err(LocalRefusal::Contrast);
             }
             let v = at(gr + 1, gc + 1);
             let d = (v - (black + half)) / half;
             // Clear of the threshold, and not far beyond either level (a cell much darker
             // than the border or much lighter than the quiet zone is not the print's).
-            if !(d.abs() >= p.local_levels_min_clearance && d.abs() <= LOCAL_MAX_EXCESS) {
-                return None;
+            let away = d.abs();
+            if away.is_nan() || away < p.local_levels_min_clearance {
+                return Err(LocalRefusal::Unclear);
+            }
+            if away > LOCAL_MAX_EXCESS {
+                return Err(LocalRefusal::Excess);
             }
             clean += d.abs().min(1.0);
             if d > 0.0 {
@@ -851,12 +921,239 @@ fn read_bits_local(
             }
         }
     }
-    Some(Cells {
+    Ok(Cells {
         code,
         inverted: false,
         clean,
         cells: m * m,
     })
+}
+
+/// Directions tried by [`directional_bits`] (over half a turn).
+const DIRECTIONS: usize = 16;
+
+/// Classify the data cells of a [`local_grid`] for light that is constant along one direction
+/// across the marker: a cast shadow's edge (or both parallel edges of one band) crossing it at
+/// any angle. The Coons patch of [`coons_bits`] blends all four sides, which is exact for a
+/// shadow edge parallel to a side but, for a diagonal one, carries the lit levels of one side
+/// into the shadowed half (and back): cells then read beyond their level or at the threshold
+/// (measured: of the shadowed markers whose quads were found and failed to decode, all failed
+/// the Coons reading at their true corners for those two reasons, `examples/loss_stages.rs`).
+///
+/// The black level is known on the ring of border cells, the white one on the ring of quiet
+/// zone cells around it. For each of [`DIRECTIONS`] directions, the line through each border
+/// cell along it meets both rings on both sides; the direction along which the mid-levels
+/// (black and white on the same line) at the two sides agree best is the one the light is
+/// constant along. A data cell is then read against the black and white where the line through
+/// it along that direction meets the rings, blended by distance. Same acceptance as the Coons
+/// reading: every data cell at least `local_levels_min_clearance` and at most
+/// `LOCAL_MAX_EXCESS` half-contrasts from its threshold.
+fn directional_bits(
+    cells: &[f32; MAX_GRID * MAX_GRID],
+    n: usize,
+    p: &DecodeParams,
+) -> Result<Cells, LocalRefusal> {
+    let b = p.border_bits;
+    let m = n + 2 * b;
+    let mg = m + 2;
+    if m < 2 || mg > MAX_GRID {
+        return Err(LocalRefusal::Degenerate);
+    }
+    let at = |r: usize, c: usize| cells[r * mg + c];
+    // The rings in (m + 2)-grid units (cell (r, c) centred at (c + ½, r + ½)): the border
+    // cells' centres on the square [1.5, m + 0.5]², the quiet zone's on [0.5, m + 1.5]².
+    let inner = Ring {
+        lo: 1.5,
+        hi: m as f32 + 0.5,
+    };
+    let outer = Ring {
+        lo: 0.5,
+        hi: mg as f32 - 0.5,
+    };
+    let mut black = [0f32; 4 * MAX_GRID];
+    let mut white = [0f32; 4 * MAX_GRID];
+    let (nb, nw) = (4 * (m - 1), 4 * (mg - 1));
+    for (k, v) in black[..nb].iter_mut().enumerate() {
+        let (r, c) = ring_cell(k, m);
+        *v = at(r + 1, c + 1);
+    }
+    for (k, v) in white[..nw].iter_mut().enumerate() {
+        let (r, c) = ring_cell(k, mg);
+        *v = at(r, c);
+    }
+    let (black, white) = (&black[..nb], &white[..nw]);
+    // The levels on the line through `pt` along `d`: black and white at its backward and
+    // forward ends, and where `pt` lies between them on each ring.
+    let levels = |pt: [f32; 2], d: [f32; 2]| -> Option<[f32; 6]> {
+        let (b1, b2, tb) = inner.chord(pt, d)?;
+        let (w1, w2, tw) = outer.chord(pt, d)?;
+        Some([
+            inner.value(black, b1),
+            inner.value(black, b2),
+            tb,
+            outer.value(white, w1),
+            outer.value(white, w2),
+            tw,
+        ])
+    };
+    // The light's direction: the one whose lines' two ends agree best.
+    let mut best = (f32::INFINITY, [1.0f32, 0.0]);
+    for k in 0..DIRECTIONS {
+        let a = std::f32::consts::PI * k as f32 / DIRECTIONS as f32;
+        let d = [a.cos(), a.sin()];
+        let mut cost = 0f32;
+        for i in 0..nb {
+            let (r, c) = ring_cell(i, m);
+            let pt = [c as f32 + 1.5, r as f32 + 1.5];
+            let Some([b1, b2, _, w1, w2, _]) = levels(pt, d) else {
+                continue;
+            };
+            let (m1, m2) = (b1 + w1, b2 + w2);
+            cost += (m1 - m2).abs() / (m1 + m2).max(1.0);
+        }
+        if cost < best.0 {
+            best = (cost, d);
+        }
+    }
+    let d = best.1;
+    let mut code = 0u64;
+    let mut clean = (m * m - n * n) as f32;
+    for r in 0..n {
+        for c in 0..n {
+            let (gr, gc) = (r + b + 1, c + b + 1);
+            let pt = [gc as f32 + 0.5, gr as f32 + 0.5];
+            let [b1, b2, tb, w1, w2, tw] = levels(pt, d).ok_or(LocalRefusal::Degenerate)?;
+            let (lo, hi) = (b1 + (b2 - b1) * tb, w1 + (w2 - w1) * tw);
+            let hc = 0.5 * (hi - lo);
+            if hc.is_nan() || hc < 0.5 * p.min_std_dev.max(1.0) {
+                return Err(LocalRefusal::Contrast);
+            }
+            let dv = (at(gr, gc) - (lo + hc)) / hc;
+            let away = dv.abs();
+            if away.is_nan() || away < p.local_levels_min_clearance {
+                return Err(LocalRefusal::Unclear);
+            }
+            if away > LOCAL_MAX_EXCESS {
+                return Err(LocalRefusal::Excess);
+            }
+            clean += dv.abs().min(1.0);
+            if dv > 0.0 {
+                code |= 1 << (r * n + c);
+            }
+        }
+    }
+    Ok(Cells {
+        code,
+        inverted: false,
+        clean,
+        cells: m * m,
+    })
+}
+
+/// Row and column of position `k` on the ring of the outermost cells of an `s × s` grid,
+/// clockwise from the top-left cell: along the top, down the right side, back along the
+/// bottom, up the left (4(s − 1) positions).
+fn ring_cell(k: usize, s: usize) -> (usize, usize) {
+    let e = s - 1;
+    match k / e {
+        0 => (0, k),
+        1 => (k - e, e),
+        2 => (e, e - (k - 2 * e)),
+        _ => (e - (k - 3 * e), 0),
+    }
+}
+
+/// A ring of cells whose centres lie on the square `[lo, hi]²` (grid units, one cell apart),
+/// its values in [`ring_cell`] order.
+#[derive(Clone, Copy)]
+struct Ring {
+    lo: f32,
+    hi: f32,
+}
+
+impl Ring {
+    /// Where the line through `pt` (inside the square) along `d` leaves the square backwards
+    /// and forwards, and how far `pt` is from the first end towards the second (0..=1).
+    fn chord(&self, pt: [f32; 2], d: [f32; 2]) -> Option<([f32; 2], [f32; 2], f32)> {
+        let (lo, hi) = (self.lo, self.hi);
+        // Slab intersection: the parameter range of the line inside the square.
+        let (mut t0, mut t1) = (f32::NEG_INFINITY, f32::INFINITY);
+        for k in 0..2 {
+            if d[k].abs() < 1e-6 {
+                if pt[k] < lo - 1e-4 || pt[k] > hi + 1e-4 {
+                    return None;
+                }
+                continue;
+            }
+            let (a, c) = ((lo - pt[k]) / d[k], (hi - pt[k]) / d[k]);
+            t0 = t0.max(a.min(c));
+            t1 = t1.min(a.max(c));
+        }
+        if !(t0 <= t1 && t0.is_finite() && t1.is_finite()) {
+            return None;
+        }
+        let e = |t: f32| {
+            [
+                (pt[0] + t * d[0]).clamp(lo, hi),
+                (pt[1] + t * d[1]).clamp(lo, hi),
+            ]
+        };
+        let span = t1 - t0;
+        let t = if span > 1e-6 { -t0 / span } else { 0.5 };
+        Some((e(t0), e(t1), t.clamp(0.0, 1.0)))
+    }
+
+    /// The ring's values `v` at the point `q` of its square, linear between the two cells it
+    /// lies between.
+    fn value(&self, v: &[f32], q: [f32; 2]) -> f32 {
+        let (lo, hi) = (self.lo, self.hi);
+        let s = hi - lo;
+        let len = v.len();
+        if len == 0 {
+            return f32::NAN;
+        }
+        // Arc length along the ring from the top-left cell's centre, clockwise.
+        let pos = if (q[1] - lo).abs() < 1e-3 {
+            q[0] - lo
+        } else if (q[0] - hi).abs() < 1e-3 {
+            s + (q[1] - lo)
+        } else if (q[1] - hi).abs() < 1e-3 {
+            2.0 * s + (hi - q[0])
+        } else {
+            3.0 * s + (hi - q[1])
+        };
+        let pos = pos.clamp(0.0, len as f32);
+        let i0 = (pos as usize).min(len - 1);
+        let f = pos - i0 as f32;
+        let i1 = (i0 + 1) % len;
+        v[i0] + (v[i1] - v[i0]) * f
+    }
+}
+
+/// The local-level reading of `corners` ([`coons_bits`], or [`directional_bits`] when
+/// `directional`) against `d`: the corrected bits
+/// of the nearest code (and whether that is within the correction limit), or why the reading
+/// was refused. For loss accounting (`examples/loss_stages.rs`); not on the hot path.
+pub fn diagnose_local(
+    img: ImageView<'_>,
+    corners: &[[f32; 2]; 4],
+    d: &Dictionary,
+    p: &DecodeParams,
+    directional: bool,
+) -> Result<(u32, bool), LocalRefusal> {
+    let h = SquareToQuad::new(corners).ok_or(LocalRefusal::Degenerate)?;
+    let mut grid = [0f32; MAX_GRID * MAX_GRID];
+    local_grid(img, &h, d.marker_size, p, &mut grid)?;
+    let cells = if directional {
+        directional_bits(&grid, d.marker_size, p)?
+    } else {
+        coons_bits(&grid, d.marker_size, p)?
+    };
+    let max_err = (d.max_correction_bits as f64 * p.error_correction_rate).floor() as u32;
+    let hamming = d
+        .identify(cells.code, u32::MAX)
+        .map_or(u32::MAX, |m| m.hamming);
+    Ok((hamming, hamming <= max_err))
 }
 
 #[cfg(test)]
@@ -878,6 +1175,86 @@ mod tests {
             );
         }
         assert!(SquareToQuad::new(&[[0.0, 0.0]; 4]).is_none());
+    }
+
+    fn local_params() -> DecodeParams {
+        DecodeParams {
+            border_bits: 1,
+            samples_per_cell: 2,
+            margin: 0.2,
+            max_border_error_rate: 0.04,
+            min_std_dev: 5.0,
+            error_correction_rate: 0.5,
+            detect_inverted: false,
+            min_confidence: 0.0,
+            local_levels_min_clearance: 0.15,
+            local_levels_directional: true,
+            sharpening: 0.0,
+            sharpen_max_cell_px: 4.0,
+        }
+    }
+
+    /// The `(m + 2)²` cells of a 4x4 marker `code` (bit r·4 + c, 1 white) with its border and
+    /// quiet zone, ink 20 and paper 235 lit by `light(u, v)` at each cell's centre (grid units).
+    fn lit_cells(code: u64, light: impl Fn(f32, f32) -> f32) -> [f32; MAX_GRID * MAX_GRID] {
+        let (n, m) = (4usize, 6usize);
+        let mg = m + 2;
+        let mut cells = [0f32; MAX_GRID * MAX_GRID];
+        for r in 0..mg {
+            for c in 0..mg {
+                let ring = r == 0 || c == 0 || r == mg - 1 || c == mg - 1;
+                let border = !ring && (r == 1 || c == 1 || r == m || c == m);
+                let white = ring || (!border && code >> ((r - 2) * n + (c - 2)) & 1 == 1);
+                let rho = if white { 235.0 } else { 20.0 };
+                cells[r * mg + c] = rho * light(c as f32 + 0.5, r as f32 + 0.5);
+            }
+        }
+        cells
+    }
+
+    #[test]
+    fn a_diagonal_shadow_edge_reads_along_its_direction_not_through_the_coons_patch() {
+        let p = local_params();
+        // A shadow's edge across the marker at 45°: 30 % of the light below and right of it.
+        let code = 0b1011_0010_1101_0110u64;
+        let cells = lit_cells(code, |u, v| if u + v < 7.3 { 1.0 } else { 0.3 });
+        // The Coons patch carries the lit sides' levels into the shadowed corner and back.
+        assert!(coons_bits(&cells, 4, &p).map(|c| c.code) != Ok(code));
+        let got = directional_bits(&cells, 4, &p).unwrap();
+        assert_eq!(got.code, code);
+        assert!(got.clean > 0.8 * got.cells as f32, "{}", got.clean);
+        // Uniform light: both read it; a grey data cell (a cell on the threshold) is refused.
+        let flat = lit_cells(code, |_, _| 0.8);
+        assert_eq!(coons_bits(&flat, 4, &p).unwrap().code, code);
+        assert_eq!(directional_bits(&flat, 4, &p).unwrap().code, code);
+        let mut grey = flat;
+        grey[3 * 8 + 3] = 0.8 * 127.5;
+        assert_eq!(
+            directional_bits(&grey, 4, &p).map(|c| c.code),
+            Err(LocalRefusal::Unclear)
+        );
+    }
+
+    #[test]
+    fn chords_end_on_the_ring_and_ring_values_interpolate() {
+        let m = 6;
+        let ring = Ring { lo: 0.5, hi: 5.5 };
+        // Horizontal line through a data cell: ends on the left and right sides.
+        let (a, b, t) = ring.chord([2.5, 3.5], [1.0, 0.0]).unwrap();
+        assert_eq!((a, b), ([0.5, 3.5], [5.5, 3.5]));
+        assert!((t - 0.4).abs() < 1e-6);
+        assert!(ring.chord([9.0, 3.5], [0.0, 1.0]).is_none());
+        // Ring positions clockwise from the top-left cell.
+        assert_eq!(ring_cell(0, m), (0, 0));
+        assert_eq!(ring_cell(5, m), (0, 5));
+        assert_eq!(ring_cell(10, m), (5, 5));
+        assert_eq!(ring_cell(15, m), (5, 0));
+        assert_eq!(ring_cell(19, m), (1, 0));
+        let v: Vec<f32> = (0..20).map(|k| k as f32).collect();
+        assert_eq!(ring.value(&v, [0.5, 0.5]), 0.0);
+        assert_eq!(ring.value(&v, [3.0, 0.5]), 2.5);
+        assert_eq!(ring.value(&v, [5.5, 3.0]), 7.5);
+        assert_eq!(ring.value(&v, [0.5, 3.5]), 17.0);
     }
 
     #[test]
