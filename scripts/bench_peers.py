@@ -4,7 +4,10 @@ false detections, corner RMS and single-thread time, with the ratio to OpenCV.
 
     python3 scripts/bench_peers.py [--bin target/release/markerloc] [--iters 5] [--no-4k]
                                    [--shared ../shared] [--work /tmp/markerloc-peers-sets]
-                                   [--json-out FILE]
+                                   [--json-out FILE] [--only DET,DET] [--sets SET,SET]
+
+--only runs only the named detectors (markerloc and opencv always run: the ratio is to OpenCV);
+--sets only the named sets: t36-640, t36-1280, t36-4k, 4x4-640, 4x4-1280, photos, free.
 
 Detectors (each with one thread where the library allows it; RAYON_NUM_THREADS=1 and
 OMP_NUM_THREADS=1 are set before any import, for the Rust and OpenMP ones):
@@ -83,6 +86,8 @@ SETS = [
     ("4x4 1280x720", A44, "1280x720", 10, 10, 10, 300),
 ]
 FREE_SET = ("marker-free 1280x720", "1280x720", 8)
+# --sets names: one per entry of SETS, then the real photos and the marker-free set.
+SET_KEYS = ["t36-640", "t36-1280", "t36-4k", "4x4-640", "4x4-1280", "photos", "free"]
 
 
 def synth(bin_, out, dictionary, size, count, markers, min_px, max_px, seed):
@@ -270,7 +275,7 @@ def detector(name, factory, dictionary):
     return _LIVE[key]
 
 
-def bench_set(name, dictionary, truth, bin_, iters, log):
+def bench_set(name, dictionary, truth, bin_, iters, log, only=None):
     paths = [t["image"] for t in truth]
     grays = [cv2.imread(p, cv2.IMREAD_GRAYSCALE) for p in paths]
     if any(g is None for g in grays):
@@ -278,7 +283,7 @@ def bench_set(name, dictionary, truth, bin_, iters, log):
     results = {}
     rows, wall, cpu = run_markerloc(bin_, dictionary, paths, iters)
     results["markerloc"] = {"dets": rows, "wall": wall, "cpu": cpu}
-    peers = [(n, detector(n, f, dictionary)) for n, f in PEERS]
+    peers = [(n, detector(n, f, dictionary)) for n, f in PEERS if only is None or n in only or n == "opencv"]
     peers = [(n, fn) for n, fn in peers if fn is not None]
     for n, _ in peers:
         results[n] = {"dets": [], "wall": [], "cpu": []}
@@ -351,7 +356,15 @@ def main():
     ap.add_argument("--work", default="/tmp/markerloc-peers-sets", help="where the rendered sets go")
     ap.add_argument("--json-out", help="also write the JSON here")
     ap.add_argument("--summary-of", metavar="JSON", help="only print the summary table of a saved --json-out")
+    ap.add_argument("--only", help="comma-separated detectors to run (markerloc and opencv always run)")
+    ap.add_argument("--sets", help="comma-separated sets: " + ", ".join(SET_KEYS))
     a = ap.parse_args()
+    only = set(a.only.split(",")) if a.only else None
+    if only and only - {n for n, _ in PEERS} - {"markerloc"}:
+        sys.exit(f"--only: unknown detector(s) {sorted(only - {n for n, _ in PEERS} - {'markerloc'})}")
+    sets = set(a.sets.split(",")) if a.sets else set(SET_KEYS)
+    if sets - set(SET_KEYS):
+        sys.exit(f"--sets: unknown set(s) {sorted(sets - set(SET_KEYS))}; known: {', '.join(SET_KEYS)}")
     if a.summary_of:
         print(summary(json.load(open(a.summary_of))["sets"]))
         return
@@ -362,22 +375,24 @@ def main():
               "iters": a.iters, "cpus": os.cpu_count(), "load": os.getloadavg()[0], "sets": {}}
     tables = []
     for k, (name, dictionary, size, count, markers, lo, hi) in enumerate(SETS):
-        if a.no_4k and size == "3840x2160":
+        if (a.no_4k and size == "3840x2160") or SET_KEYS[k] not in sets:
             continue
         truth = synth(a.bin, os.path.join(a.work, name.replace(" ", "_")), dictionary, size, count, markers, lo, hi,
                       1601 + k)
-        report["sets"][name] = bench_set(name, dictionary, truth, a.bin, a.iters, log)
+        report["sets"][name] = bench_set(name, dictionary, truth, a.bin, a.iters, log, only)
         tables.append(table(name, report["sets"][name]))
-    real = real_photo_truth(a.shared)
-    name = "real AprilTag photos"
-    report["sets"][name] = bench_set(name, T36, real, a.bin, a.iters, log)
-    tables.append(table(name + " (truth: AprilTag 3's own output)", report["sets"][name]))
-    fname, fsize, fcount = FREE_SET
-    free = synth(a.bin, os.path.join(a.work, "free"), A44, fsize, fcount, 0, 0, 0, 1699)
-    for dictionary, tag in ((T36, "tag36h11"), (A44, "4x4")):
-        n = f"{fname}, {tag}"
-        report["sets"][n] = bench_set(n, dictionary, free, a.bin, a.iters, log)
-        tables.append(table(n + f" ({fcount} images, false detections only)", report["sets"][n], free=True))
+    if "photos" in sets:
+        real = real_photo_truth(a.shared)
+        name = "real AprilTag photos"
+        report["sets"][name] = bench_set(name, T36, real, a.bin, a.iters, log, only)
+        tables.append(table(name + " (truth: AprilTag 3's own output)", report["sets"][name]))
+    if "free" in sets:
+        fname, fsize, fcount = FREE_SET
+        free = synth(a.bin, os.path.join(a.work, "free"), A44, fsize, fcount, 0, 0, 0, 1699)
+        for dictionary, tag in ((T36, "tag36h11"), (A44, "4x4")):
+            n = f"{fname}, {tag}"
+            report["sets"][n] = bench_set(n, dictionary, free, a.bin, a.iters, log, only)
+            tables.append(table(n + f" ({fcount} images, false detections only)", report["sets"][n], free=True))
     report["seconds"] = round(time.time() - t0, 1)
     print("\n\n".join([summary(report["sets"])] + tables))
     print()
