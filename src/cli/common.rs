@@ -138,6 +138,7 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
         p.quad_max_vertices = 0;
         p.min_size_by_side = false;
         p.quad_line_corners = false;
+        p.quad_hull_solidity = 0.0;
     }
     if a.no_edge_ruler {
         p.edge_ruler = false;

@@ -81,7 +81,19 @@ struct Found {
     cand: Candidate,
     dec: Decoded,
     keep: bool,
+    /// Where the refinement starts (outer edge) when the candidate decoded only at its
+    /// refined corners (`DetectorParams::decode_refined_retry`); else its vertices.
+    start: Option<[[f32; 2]; 4]>,
 }
+
+/// The second reading at refined corners (`DetectorParams::decode_refined_retry`) is for
+/// candidates that nearly decoded: at most this many border cells more than allowed read
+/// white, or this many code bits more than corrected are wrong. Measured
+/// (`examples/loss_stages.rs` on `scripts/bench_peers.py`'s tag36h11 1280x720 set and the
+/// AprilTag photos): the two markers it brings back were 2 and 5 border cells over; the
+/// marker-free clutter's rejected candidates are mostly 7 or more over, or flat.
+const RETRY_MAX_BORDER_EXCESS: usize = 5;
+const RETRY_MAX_CODE_EXCESS: u32 = 2;
 
 /// The detector: dictionaries, parameters and every stage's reusable buffers.
 pub struct Detector {
@@ -93,6 +105,8 @@ pub struct Detector {
     pyramid: pyramid::Pyramid,
     candidates: Vec<Candidate>,
     decoded: Vec<Option<Decoded>>,
+    /// Per candidate: the refined corners it decoded at on the second reading, if it did.
+    retried: Vec<Option<[[f32; 2]; 4]>>,
     found: Vec<Found>,
     markers: Vec<Marker>,
     /// The edge ruler's reading of each marker of `markers` (same order).
@@ -135,6 +149,7 @@ impl Detector {
             pyramid: pyramid::Pyramid::default(),
             candidates: Vec::new(),
             decoded: Vec::new(),
+            retried: Vec::new(),
             found: Vec::new(),
             markers: Vec::new(),
             biases: Vec::new(),
@@ -384,13 +399,27 @@ impl Detector {
                 }
             }
         }
+        self.retried.clear();
+        self.retried.resize(self.candidates.len(), None);
+        if p.decode_refined_retry && p.corner_refinement == CornerRefinement::Lines {
+            retry_at_refined(
+                img,
+                &self.candidates,
+                &mut self.decoded,
+                &mut self.retried,
+                dicts,
+                p,
+                &dp,
+            );
+        }
         self.found.clear();
-        for (c, d) in self.candidates.iter().zip(&self.decoded) {
+        for ((c, d), r) in self.candidates.iter().zip(&self.decoded).zip(&self.retried) {
             if let Some(dec) = d {
                 self.found.push(Found {
                     cand: *c,
                     dec: *dec,
                     keep: true,
+                    start: *r,
                 });
             }
         }
@@ -427,9 +456,15 @@ impl Detector {
             if refine == CornerRefinement::Lines {
                 let cells = dicts[f.dec.dict].marker_size + 2 * border;
                 let mut start = decode::expand_half_pixel(&corners);
+                let mut level = f.cand.level as usize;
+                if let Some(s) = f.start {
+                    // Already refined once (at full resolution) to decode it.
+                    start = std::array::from_fn(|i| s[(i + 4 - r) % 4]);
+                    level = 0;
+                }
                 // A candidate from level k ≥ 2 is a few full pixels off: refined on each finer
                 // level in turn, so that each step starts within the reach of the line search.
-                for k in (1..f.cand.level as usize).rev() {
+                for k in (1..level).rev() {
                     if let Some(v) = pyr.level(img, k) {
                         let at = start.map(|c| pyramid::from_full(c, k));
                         let r = refine::refine_corners(v, &at, cells, !f.dec.inverted, gamma);
@@ -480,6 +515,72 @@ impl Detector {
         }
         t.refine = t0.elapsed();
         self.timings = t;
+    }
+}
+
+/// The second reading of candidates that nearly decoded (see
+/// `DetectorParams::decode_refined_retry`): each is refined at full resolution from its
+/// corners, as a marker would be, and decoded again there; `decoded[i]` and `retried[i]` (the
+/// refined corners, outer edge) are set when that decodes. Candidates of a marker already
+/// decoded (centroid within an eighth of its perimeter) are not tried. Sequential (few
+/// candidates reach it), so the results do not depend on the thread count.
+fn retry_at_refined(
+    img: ImageView<'_>,
+    candidates: &[Candidate],
+    decoded: &mut [Option<Decoded>],
+    retried: &mut [Option<[[f32; 2]; 4]>],
+    dicts: &[Dictionary],
+    p: &DetectorParams,
+    dp: &DecodeParams,
+) {
+    let Some(first) = dicts.first() else {
+        return;
+    };
+    let cells = first.marker_size + 2 * p.marker_border_bits;
+    let gamma = p.edge_gamma as f32;
+    let centre = |c: &[[f32; 2]; 4]| {
+        let s = c.iter().fold([0f32; 2], |a, q| [a[0] + q[0], a[1] + q[1]]);
+        [s[0] / 4.0, s[1] / 4.0]
+    };
+    for i in 0..candidates.len() {
+        let c = &candidates[i];
+        if decoded[i].is_some() || c.level > 1 {
+            continue;
+        }
+        let m = centre(&c.corners);
+        let near_found = candidates.iter().zip(decoded.iter()).any(|(o, d)| {
+            let q = centre(&o.corners);
+            let lim = 0.125 * o.perimeter;
+            d.is_some() && (q[0] - m[0]).powi(2) + (q[1] - m[1]).powi(2) < lim * lim
+        });
+        if near_found {
+            continue;
+        }
+        let start = decode::expand_half_pixel(&c.corners);
+        let close = match decode::diagnose(img, &start, first, dp) {
+            decode::Verdict::Border { white, allowed } => {
+                white <= allowed + RETRY_MAX_BORDER_EXCESS
+            }
+            decode::Verdict::Code { hamming, max_err } => {
+                hamming <= max_err.saturating_add(RETRY_MAX_CODE_EXCESS)
+            }
+            _ => false,
+        };
+        if !close {
+            continue;
+        }
+        let dark_inside = !(c.hole && p.detect_inverted_marker);
+        let r = refine::refine_corners(img, &start, cells, dark_inside, gamma);
+        if r == start {
+            continue;
+        }
+        if let Some(d) = decode::decode(img, &r, dicts, dp) {
+            if d.inverted != !dark_inside {
+                continue;
+            }
+            decoded[i] = Some(d);
+            retried[i] = Some(r);
+        }
     }
 }
 

@@ -129,6 +129,14 @@ pub struct DetectorParams {
     /// (`#[serde(default)]` here: false), as it was made.
     #[serde(default)]
     pub quad_line_corners: bool,
+    /// A contour that the quad fit refuses (a side with a notch several pixels deep, a spur at
+    /// a corner: see `quads`) becomes a candidate from its convex hull when it fills at least
+    /// this fraction of the hull's quad (its solidity); 0 = off. Needs `quad_max_vertices` > 4
+    /// (contours of 40 points or more only, as the reduction). Default 0.9.
+    /// A recording made before this existed has no such field and replays without it
+    /// (`#[serde(default)]` here: 0, off), as it was made.
+    #[serde(default)]
+    pub quad_hull_solidity: f64,
     /// Minimum distance in pixels of any corner to the image border (OpenCV: 3).
     pub min_distance_to_border: usize,
     /// Two candidates whose corners are, on average, closer than this fraction of the smaller
@@ -192,6 +200,15 @@ pub struct DetectorParams {
     /// Largest cell (px) given the sharpened second reading: 4 finds what 8 finds; 2 loses
     /// most of the gain (tag36h11 640x480 0.883, the 640x480 standard set 0.972).
     pub sharpen_max_cell_px: f64,
+    /// A candidate that does not decode but nearly does (a few border cells or code bits
+    /// over the limits) is refined as a marker would be and read again at the refined
+    /// corners: a small or strongly foreshortened marker's quad corners can be half a cell
+    /// off, enough to read the wrong cells (`examples/loss_stages.rs`: "quad border /
+    /// refined ok"). Needs `corner_refinement` `Lines`.
+    /// A recording made before this existed has no such field and replays without it
+    /// (`#[serde(default)]` here: false), as it was made.
+    #[serde(default)]
+    pub decode_refined_retry: bool,
     /// Corner refinement method (on by default).
     pub corner_refinement: CornerRefinement,
     /// Gamma the image was stored with, for reading edges in light (see `refine`): 1 reads the
@@ -238,6 +255,7 @@ impl Default for DetectorParams {
             quad_max_vertices: 6,
             min_size_by_side: true,
             quad_line_corners: true,
+            quad_hull_solidity: 0.9,
             min_distance_to_border: 3,
             min_marker_distance_rate: 0.125,
             marker_border_bits: 1,
@@ -250,6 +268,7 @@ impl Default for DetectorParams {
             min_confidence: 0.0,
             decode_sharpening: 0.25,
             sharpen_max_cell_px: 4.0,
+            decode_refined_retry: true,
             corner_refinement: CornerRefinement::Lines,
             edge_gamma: 1.0,
             edge_ruler: true,
@@ -384,6 +403,7 @@ impl DetectorParams {
             1.0,
         )?;
         finite("min_confidence", self.min_confidence, 0.0, 1.0)?;
+        finite("quad_hull_solidity", self.quad_hull_solidity, 0.0, 1.0)?;
         finite("decode_sharpening", self.decode_sharpening, 0.0, 4.0)?;
         finite("sharpen_max_cell_px", self.sharpen_max_cell_px, 0.0, 1024.0)?;
         finite("edge_gamma", self.edge_gamma, 1.0, 3.0)?;
@@ -463,6 +483,7 @@ mod tests {
         assert!(live.local_levels_min_clearance > 0.0);
         assert!(live.adaptive_thresh_contrast_rate > 0.0);
         assert!(live.quad_max_vertices > 4 && live.min_size_by_side && live.quad_line_corners);
+        assert!(live.quad_hull_solidity > 0.0 && live.decode_refined_retry);
         // An older recording's detector: every field it knew, none of the newer ones.
         let mut old = serde_json::to_value(&live).unwrap();
         for k in [
@@ -473,6 +494,8 @@ mod tests {
             "quad_max_vertices",
             "min_size_by_side",
             "quad_line_corners",
+            "quad_hull_solidity",
+            "decode_refined_retry",
         ] {
             old.as_object_mut().unwrap().remove(k);
         }
@@ -484,6 +507,8 @@ mod tests {
         // OpenCV's quad test: exactly four vertices, a contour length limit, vertex corners.
         assert_eq!(old.quad_max_vertices, 0);
         assert!(!old.min_size_by_side && !old.quad_line_corners);
+        assert_eq!(old.quad_hull_solidity, 0.0);
+        assert!(!old.decode_refined_retry);
         let back: DetectorParams =
             serde_json::from_str(&serde_json::to_string(&live).unwrap()).unwrap();
         assert_eq!(back, live);

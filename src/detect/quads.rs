@@ -12,6 +12,18 @@
 //! each time the vertex whose removal leaves the straightest side, and kept when every contour
 //! point is within [`QuadLimits::fit_tolerance`] of its side (the fit of four lines that
 //! AprilTag's `fit_quad` does, on the Douglas–Peucker vertices).
+//!
+//! Both tests above ask every contour point to lie near its side, which a real photo's threshold
+//! does not always give: a shadowed marker's grey cells next to its border break the border
+//! and leave a notch several pixels deep in a side, and dark clutter touching a corner adds a
+//! spur (a 35 px tag on the AprilTag photos and a 17 px tag36h11 marker at 1280x720 were lost
+//! so, their cells decoding at the true corners). AprilTag 3 accepts a side by the mean squared
+//! error of its line fit (`max_line_fit_mse`), not by its worst point. Here, when the fit
+//! refuses a long enough contour, [`QuadLimits::hull_solidity`] tries the convex hull of its
+//! polygon instead: notches are inside the hull, a thin spur at a corner becomes the corner;
+//! the hull must reduce to four sides that no contour point lies outside of by more than the
+//! tolerance, and the contour must fill most of the quad (its solidity), which an L, a T or a
+//! ring of clutter does not. Decoding then judges the cells as for any quad.
 
 use super::contours::Contours;
 
@@ -51,6 +63,10 @@ pub struct QuadLimits {
     /// Corners where lines fitted to each side's contour points cross, instead of the
     /// polygon's vertices (contour points; a blurred corner's is inside the corner).
     pub line_corners: bool,
+    /// Least solidity (the contour's area over its quad's) of a quad taken from the convex
+    /// hull of a contour that the fit above refused (a notch in a side, a spur at a corner:
+    /// see [`Quads::hull_quad`]); 0 turns that fallback off.
+    pub hull_solidity: f64,
     pub min_corner_distance_rate: f64,
     pub min_distance_to_border: usize,
     pub width: usize,
@@ -92,16 +108,31 @@ impl Quads {
         } else {
             4
         };
-        let k = approx_closed(pts, eps, &mut self.stack, &mut all[..max])?;
+        // With the hull fallback, Douglas–Peucker may go on to more vertices; the fit above
+        // sees the same vertices as without it (the fit is the same up to `max` vertices).
+        let hull = lim.hull_solidity > 0.0 && n >= lim.min_reduce_len;
+        let room = if hull { HULL_MAX_VERTICES } else { max };
+        let k = approx_closed(pts, eps, &mut self.stack, &mut all[..room])?;
         if k < 4 {
             return None;
         }
         let vs = &mut all[..k];
         vs.sort_unstable();
-        let v: [usize; 4] = if k == 4 {
-            [vs[0], vs[1], vs[2], vs[3]]
+        let tol = eps.max(lim.fit_tolerance);
+        let fitted = if k == 4 {
+            Some([vs[0], vs[1], vs[2], vs[3]])
+        } else if k <= max {
+            // `reduce_to_quad` drops vertices from its slice: the hull needs them all.
+            let mut copy = [0usize; MAX_FIT_VERTICES];
+            copy[..k].copy_from_slice(vs);
+            reduce_to_quad(pts, &mut copy[..k], tol)
         } else {
-            reduce_to_quad(pts, vs, eps.max(lim.fit_tolerance))?
+            None
+        };
+        let (v, band) = match fitted {
+            Some(v) => (v, f64::INFINITY),
+            None if hull => (hull_quad(pts, vs, tol, lim.hull_solidity)?, tol),
+            None => return None,
         };
         let q: [[f64; 2]; 4] = std::array::from_fn(|i| [pts[v[i]][0] as f64, pts[v[i]][1] as f64]);
         // Convex: all turns the same way and none flat.
@@ -149,7 +180,7 @@ impl Quads {
         }
         let mut vertices: [[f32; 2]; 4] = std::array::from_fn(|i| [q[i][0] as f32, q[i][1] as f32]);
         let mut corners = if lim.line_corners {
-            line_corners(pts, &v, &q)
+            line_corners(pts, &v, &q, band)
         } else {
             vertices
         };
@@ -181,7 +212,7 @@ fn sub(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
 /// tenth of the shortest side (at least 1.5 px): something else than a straight side. (A
 /// twentieth lost a tag on the AprilTag photos and did not bring back the one corner these
 /// lines make worse there: a 45 px tag's, 2 px off at its vertex, 7 px after refinement.)
-fn line_corners(pts: &[[i32; 2]], v: &[usize; 4], q: &[[f64; 2]; 4]) -> [[f32; 2]; 4] {
+fn line_corners(pts: &[[i32; 2]], v: &[usize; 4], q: &[[f64; 2]; 4], band: f64) -> [[f32; 2]; 4] {
     let n = pts.len();
     // Per side: point on the line, unit direction, or None.
     let lines: [Option<([f64; 2], [f64; 2])>; 4] = std::array::from_fn(|i| {
@@ -191,17 +222,35 @@ fn line_corners(pts: &[[i32; 2]], v: &[usize; 4], q: &[[f64; 2]; 4]) -> [[f32; 2
         if len < 2 * skip + 3 {
             return None;
         }
+        // A hull quad's side lines leave out its notches: the points farther than `band`
+        // from the chord of the side (every point when `band` is infinite).
+        let (a, b) = (q[i], q[(i + 1) % 4]);
+        let (cx, cy) = (b[0] - a[0], b[1] - a[1]);
+        let lim2 = band * band * (cx * cx + cy * cy);
+        let near = |p: [i32; 2]| {
+            let cr = (p[0] as f64 - a[0]) * cy - (p[1] as f64 - a[1]) * cx;
+            band.is_infinite() || cr * cr <= lim2
+        };
         let (mut sx, mut sy, mut c) = (0f64, 0f64, 0f64);
         for t in skip..=len - skip {
             let p = pts[(s + t) % n];
+            if !near(p) {
+                continue;
+            }
             sx += p[0] as f64;
             sy += p[1] as f64;
             c += 1.0;
+        }
+        if c < 3.0 {
+            return None;
         }
         let (mx, my) = (sx / c, sy / c);
         let (mut xx, mut xy, mut yy) = (0f64, 0f64, 0f64);
         for t in skip..=len - skip {
             let p = pts[(s + t) % n];
+            if !near(p) {
+                continue;
+            }
             let (dx, dy) = (p[0] as f64 - mx, p[1] as f64 - my);
             xx += dx * dx;
             xy += dx * dy;
@@ -316,6 +365,103 @@ fn reduce_to_quad(pts: &[[i32; 2]], v: &mut [usize], tol: f64) -> Option<[usize;
         return None;
     }
     Some([v[0], v[1], v[2], v[3]])
+}
+
+/// Most Douglas–Peucker vertices the hull fallback looks at (a notch or a spur adds two or
+/// three to a quad's four; more is a shape with more than one defect, or no quad).
+const HULL_MAX_VERTICES: usize = 12;
+
+/// The quad of the convex hull of the polygon `v` (sorted vertex indices into the closed
+/// contour `pts`), for a contour the fit refused: the hull's vertices (in contour order) are
+/// reduced to four, each time dropping the one nearest the chord of its neighbours; `None`
+/// when that distance exceeds `tol` (a real corner would go), when a contour point lies more
+/// than `tol` outside a side of the four, or when the contour's area is less than
+/// `solidity` × the quad's (an L, a T, a ring: not a marker with a notch).
+fn hull_quad(pts: &[[i32; 2]], v: &[usize], tol: f64, solidity: f64) -> Option<[usize; 4]> {
+    let k = v.len();
+    let at = |i: usize| [pts[i][0] as f64, pts[i][1] as f64];
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    // The polygon's orientation (signed area of its vertices; the contour's winding).
+    let area2 = |idx: &[usize]| {
+        (0..idx.len())
+            .map(|i| {
+                let (a, b) = (at(idx[i]), at(idx[(i + 1) % idx.len()]));
+                a[0] * b[1] - b[0] * a[1]
+            })
+            .sum::<f64>()
+    };
+    let orient = area2(v).signum();
+    if orient == 0.0 {
+        return None;
+    }
+    // Hull of a simple polygon given in order: drop reflex vertices until none is left (a
+    // vertex that turns against the winding, or not at all, is inside its neighbours' chord).
+    let mut h = [0usize; HULL_MAX_VERTICES];
+    let mut m = k.min(HULL_MAX_VERTICES);
+    h[..m].copy_from_slice(&v[..m]);
+    let mut changed = true;
+    while changed && m >= 3 {
+        changed = false;
+        let mut i = 0;
+        while i < m && m >= 3 {
+            let (a, b, c) = (at(h[(i + m - 1) % m]), at(h[i]), at(h[(i + 1) % m]));
+            if cross(a, b, c) * orient <= 0.0 {
+                h.copy_within(i + 1..m, i);
+                m -= 1;
+                changed = true;
+            } else {
+                i += 1;
+            }
+        }
+    }
+    if m < 4 {
+        return None;
+    }
+    // Down to four: the vertex nearest its neighbours' chord goes first.
+    while m > 4 {
+        let dist = |i: usize| {
+            let (a, b, c) = (at(h[(i + m - 1) % m]), at(h[i]), at(h[(i + 1) % m]));
+            cross(a, c, b).abs() / (c[0] - a[0]).hypot(c[1] - a[1]).max(1e-9)
+        };
+        let (j, d) = (0..m)
+            .map(|i| (i, dist(i)))
+            .fold((0, f64::INFINITY), |b, x| if x.1 < b.1 { x } else { b });
+        if d > tol {
+            return None;
+        }
+        h.copy_within(j + 1..m, j);
+        m -= 1;
+    }
+    let q = [h[0], h[1], h[2], h[3]];
+    // No contour point far outside a side (inside is the notch the hull bridges).
+    let n = pts.len();
+    for i in 0..4 {
+        let (s, e) = (q[i], q[(i + 1) % 4]);
+        let (a, b) = (at(s), at(e));
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]).max(1e-9);
+        let mut t = (s + 1) % n;
+        while t != e {
+            // Outside: on the far side of the chord from the polygon's interior.
+            if -cross(a, b, at(t)) * orient / len > tol {
+                return None;
+            }
+            t = (t + 1) % n;
+        }
+    }
+    let contour_area = (0..n)
+        .map(|i| {
+            let (a, b) = (pts[i], pts[(i + 1) % n]);
+            (a[0] as i64 * b[1] as i64 - b[0] as i64 * a[1] as i64) as f64
+        })
+        .sum::<f64>()
+        .abs();
+    let quad_area = area2(&q).abs();
+    if quad_area <= 0.0 || contour_area < solidity * quad_area {
+        return None;
+    }
+    Some(q)
 }
 
 /// Douglas–Peucker on a closed contour. Writes up to `out.len()` vertex indices into `out` and
@@ -435,6 +581,7 @@ mod tests {
             min_perimeter: 0.0,
             min_reduce_len: 0,
             line_corners: false,
+            hull_solidity: 0.0,
             min_corner_distance_rate: 0.05,
             min_distance_to_border: 3,
             width: 100,
@@ -500,6 +647,7 @@ mod tests {
             min_perimeter: 0.0,
             min_reduce_len: 40,
             line_corners,
+            hull_solidity: 0.0,
             min_corner_distance_rate: 0.05,
             min_distance_to_border: 3,
             width: w,

@@ -116,6 +116,12 @@ impl PassSearch {
             // Without refinement the corners are the polygon's, as OpenCV's
             // CORNER_REFINE_NONE (`CornerRefinement::None`'s meaning).
             line_corners: p.quad_line_corners && p.corner_refinement == CornerRefinement::Lines,
+            // The hull fallback reduces a polygon as the fit does: off with OpenCV's test.
+            hull_solidity: if p.quad_max_vertices > 4 {
+                p.quad_hull_solidity
+            } else {
+                0.0
+            },
             min_corner_distance_rate: p.min_corner_distance_rate,
             min_distance_to_border: p.min_distance_to_border.div_ceil(scale),
             width: src.width(),
