@@ -339,3 +339,55 @@ fn x86_64_v3_stages_find_exactly_what_the_baseline_finds() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Two tags of the AprilTag photo 34139872896 that the reference detector finds and the
+/// detector lost until issue 16's hull quads and second reading: a 35 px tag on the shadowed
+/// underside of a cube, whose grey cells break its border so that the contour has a notch 5 px
+/// deep in one side (no four-side fit; `quad_hull_solidity`), and a 42 × 10 px tag seen almost
+/// edge-on, whose quad corners read the border cells half a cell off (it decodes at its refined
+/// corners; `decode_refined_retry`). Truth: the reference detector's corners (its pixel
+/// convention, 0.5 px from OpenCV's).
+#[test]
+fn apriltag_photo_tags_with_a_notched_border_or_half_a_cell_off_are_found() {
+    let Some(base) = shared("data/apriltag_test_data") else {
+        return;
+    };
+    let img = base.join("34139872896_defdb2f8d9_c.jpg");
+    let dict = Dictionary::predefined("DICT_APRILTAG_36h11").unwrap();
+    let at = |c: [[f64; 2]; 4]| c.map(|p| [p[0] - 0.5, p[1] - 0.5]);
+    let notched = at([
+        [449.6035, 294.2907],
+        [408.7995, 289.9406],
+        [394.2166, 316.1437],
+        [435.2841, 319.5461],
+    ]);
+    let edge_on = at([
+        [708.7199, 356.2537],
+        [723.1980, 347.7975],
+        [681.8147, 345.8170],
+        [666.7383, 354.4589],
+    ]);
+    let found = |params: DetectorParams, truth: &[[f64; 2]; 4]| {
+        let ms = detect(&img, dict.clone(), params);
+        ms.iter()
+            .filter(|m| m.id == 0)
+            .map(|m| max_dist_any_order(&m.corners, truth))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let now = DetectorParams::default();
+    for (name, truth) in [("notched", &notched), ("edge-on", &edge_on)] {
+        let e = found(now.clone(), truth);
+        assert!(e < 1.5, "{name} tag: nearest id-0 corners {e:.2} px off");
+    }
+    // Without the new stages each is lost (so this test can fail).
+    let no_hull = DetectorParams {
+        quad_hull_solidity: 0.0,
+        ..now.clone()
+    };
+    assert!(found(no_hull, &notched) > 5.0);
+    let no_retry = DetectorParams {
+        decode_refined_retry: false,
+        ..now
+    };
+    assert!(found(no_retry, &edge_on) > 5.0);
+}

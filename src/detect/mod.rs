@@ -93,7 +93,12 @@ struct Found {
 /// AprilTag photos): the two markers it brings back were 2 and 5 border cells over; the
 /// marker-free clutter's rejected candidates are mostly 7 or more over, or flat.
 const RETRY_MAX_BORDER_EXCESS: usize = 5;
+/// ... and whose cells are small across at least one way (shortest side at most this many
+/// pixels per cell), where a corner off by a pixel is off by half a cell: the markers it
+/// brings back had 1.3–1.5 px cells (a 10 px marker, a 42 × 10 px foreshortened one); larger
+/// candidates' corners are close enough already, and refining them cost more than the gate.
 const RETRY_MAX_CODE_EXCESS: u32 = 2;
+const RETRY_MAX_CELL_PX: f32 = 2.5;
 
 /// The detector: dictionaries, parameters and every stage's reusable buffers.
 pub struct Detector {
@@ -458,7 +463,7 @@ impl Detector {
                 let mut start = decode::expand_half_pixel(&corners);
                 let mut level = f.cand.level as usize;
                 if let Some(s) = f.start {
-                    // Already refined once (at full resolution) to decode it.
+                    // Already refined (one round, at full resolution) to decode it.
                     start = std::array::from_fn(|i| s[(i + 4 - r) % 4]);
                     level = 0;
                 }
@@ -520,7 +525,7 @@ impl Detector {
 
 /// The second reading of candidates that nearly decoded (see
 /// `DetectorParams::decode_refined_retry`): each is refined at full resolution from its
-/// corners, as a marker would be, and decoded again there; `decoded[i]` and `retried[i]` (the
+/// corners (the first, wide round of the refinement only) and decoded again there; `decoded[i]` and `retried[i]` (the
 /// refined corners, outer edge) are set when that decodes. Candidates of a marker already
 /// decoded (centroid within an eighth of its perimeter) are not tried. Sequential (few
 /// candidates reach it), so the results do not depend on the thread count.
@@ -538,6 +543,12 @@ fn retry_at_refined(
     };
     let cells = first.marker_size + 2 * p.marker_border_bits;
     let gamma = p.edge_gamma as f32;
+    // The gate reads one sample per cell: a quarter of a full reading's, on every candidate
+    // that did not decode (most of them clutter).
+    let gate = DecodeParams {
+        samples_per_cell: 1,
+        ..*dp
+    };
     let centre = |c: &[[f32; 2]; 4]| {
         let s = c.iter().fold([0f32; 2], |a, q| [a[0] + q[0], a[1] + q[1]]);
         [s[0] / 4.0, s[1] / 4.0]
@@ -556,8 +567,17 @@ fn retry_at_refined(
         if near_found {
             continue;
         }
+        let shortest = (0..4)
+            .map(|k| {
+                let (a, b) = (c.corners[k], c.corners[(k + 1) % 4]);
+                (a[0] - b[0]).hypot(a[1] - b[1])
+            })
+            .fold(f32::INFINITY, f32::min);
+        if shortest > RETRY_MAX_CELL_PX * cells as f32 {
+            continue;
+        }
         let start = decode::expand_half_pixel(&c.corners);
-        let close = match decode::diagnose(img, &start, first, dp) {
+        let close = match decode::diagnose(img, &start, first, &gate) {
             decode::Verdict::Border { white, allowed } => {
                 white <= allowed + RETRY_MAX_BORDER_EXCESS
             }
@@ -570,7 +590,7 @@ fn retry_at_refined(
             continue;
         }
         let dark_inside = !(c.hole && p.detect_inverted_marker);
-        let r = refine::refine_corners(img, &start, cells, dark_inside, gamma);
+        let r = refine::refine_corners_coarse(img, &start, cells, dark_inside, gamma);
         if r == start {
             continue;
         }

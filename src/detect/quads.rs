@@ -131,7 +131,10 @@ impl Quads {
         };
         let (v, band) = match fitted {
             Some(v) => (v, f64::INFINITY),
-            None if hull => (hull_quad(pts, vs, tol, lim.hull_solidity)?, tol),
+            None if hull => (
+                hull_quad(pts, vs, tol, lim.hull_solidity)?,
+                HULL_LINE_BAND_PX,
+            ),
             None => return None,
         };
         let q: [[f64; 2]; 4] = std::array::from_fn(|i| [pts[v[i]][0] as f64, pts[v[i]][1] as f64]);
@@ -368,8 +371,18 @@ fn reduce_to_quad(pts: &[[i32; 2]], v: &mut [usize], tol: f64) -> Option<[usize;
 }
 
 /// Most Douglas–Peucker vertices the hull fallback looks at (a notch or a spur adds two or
-/// three to a quad's four; more is a shape with more than one defect, or no quad).
-const HULL_MAX_VERTICES: usize = 12;
+/// three to a quad's four; more is a shape with more than one defect, or no quad). Measured:
+/// 12 finds the same markers on `scripts/bench_peers.py`'s tag36h11 1280x720 set and the
+/// AprilTag photos, and passes half as many contours again to the hull.
+const HULL_MAX_VERTICES: usize = 8;
+/// The polygon's own solidity may fall this much below [`QuadLimits::hull_solidity`] before
+/// the contour's is measured (the polygon cuts across a notch's curve, which the contour
+/// follows).
+const HULL_POLYGON_SLACK: f64 = 0.1;
+/// A hull quad's side lines ([`line_corners`]) are fitted to the contour points within this
+/// distance of the side's chord (a digital straight line keeps within a pixel of it): the
+/// points of a notch, even its shallow ends, would pull the line inwards.
+const HULL_LINE_BAND_PX: f64 = 1.0;
 
 /// The quad of the convex hull of the polygon `v` (sorted vertex indices into the closed
 /// contour `pts`), for a contour the fit refused: the hull's vertices (in contour order) are
@@ -435,8 +448,15 @@ fn hull_quad(pts: &[[i32; 2]], v: &[usize], tol: f64, solidity: f64) -> Option<[
         m -= 1;
     }
     let q = [h[0], h[1], h[2], h[3]];
-    // No contour point far outside a side (inside is the notch the hull bridges).
+    // Solidity first on the polygon (a few vertices, where the contour takes n points): the
+    // polygon of a notched or spurred marker fills its quad about as its contour does, most
+    // clutter's falls short here already.
     let n = pts.len();
+    let quad_area = area2(&q).abs();
+    if area2(v).abs() < (solidity - HULL_POLYGON_SLACK) * quad_area {
+        return None;
+    }
+    // No contour point far outside a side (inside is the notch the hull bridges).
     for i in 0..4 {
         let (s, e) = (q[i], q[(i + 1) % 4]);
         let (a, b) = (at(s), at(e));
@@ -457,7 +477,6 @@ fn hull_quad(pts: &[[i32; 2]], v: &[usize], tol: f64, solidity: f64) -> Option<[
         })
         .sum::<f64>()
         .abs();
-    let quad_area = area2(&q).abs();
     if quad_area <= 0.0 || contour_area < solidity * quad_area {
         return None;
     }
@@ -768,6 +787,80 @@ mod tests {
         Quads::default().extract(&c, &limits(48, 48, 4, true), &mut out);
         let e = max_corner_error(&out[0].corners, &truth);
         assert!(e < 0.25, "{e} ({out:?})");
+    }
+
+    /// The contours of a `w × h` binary image whose dark pixels are those for which `dark(x, y)`.
+    fn raster_contours(w: usize, h: usize, dark: impl Fn(i64, i64) -> bool) -> Contours {
+        let stride = w + 2;
+        let mut data = vec![0u8; stride * (h + 2)];
+        for y in 0..h {
+            for x in 0..w {
+                data[(y + 1) * stride + x + 1] = dark(x as i64, y as i64) as u8;
+            }
+        }
+        let bin = crate::detect::threshold::BinaryImage {
+            data: &mut data,
+            width: w,
+            height: h,
+            stride,
+        };
+        let mut c = Contours::default();
+        c.find(
+            bin,
+            &crate::detect::contours::BorderFilter {
+                min_len: 8,
+                max_len: 10_000,
+                holes: false,
+                slack: 2.0,
+            },
+        );
+        c
+    }
+
+    #[test]
+    fn a_square_with_a_notched_side_is_a_quad_from_its_hull() {
+        // A 31 px square (pixels 10..=40) with a notch 5 px deep and 10 long in its left side,
+        // as a threshold breaks the border of a shadowed marker (a 35 px tag of the AprilTag
+        // photo 34139872896 was lost so): the fit of four sides refuses it.
+        let square = |x: i64, y: i64| (10..=40).contains(&x) && (10..=40).contains(&y);
+        let c = raster_contours(52, 52, |x, y| {
+            square(x, y) && !(x - 10 < 5 - (y - 25).abs() && (20..30).contains(&y))
+        });
+        let truth = [[10.0, 10.0], [40.0, 10.0], [40.0, 40.0], [10.0, 40.0]];
+        assert_eq!(c.contours.len(), 1);
+        let mut out = vec![];
+        Quads::default().extract(&c, &limits(52, 52, 6, true), &mut out);
+        assert!(out.is_empty(), "the fit took it: {out:?}");
+        let hull = QuadLimits {
+            hull_solidity: 0.9,
+            ..limits(52, 52, 6, true)
+        };
+        Quads::default().extract(&c, &hull, &mut out);
+        assert_eq!(out.len(), 1);
+        // The notch's points stay out of the side lines: the corners are the square's.
+        let e = max_corner_error(&out[0].corners, &truth);
+        assert!(e < 0.5, "{e} {out:?}");
+    }
+
+    #[test]
+    fn an_l_or_a_ring_of_clutter_is_no_hull_quad() {
+        let hull = QuadLimits {
+            hull_solidity: 0.9,
+            ..limits(60, 60, 6, true)
+        };
+        // An L: two 12 px wide bars of a 40 px square (solidity about 0.5).
+        let l = raster_contours(60, 60, |x, y| {
+            (10..50).contains(&x) && (10..50).contains(&y) && (x < 22 || y >= 38)
+        });
+        // A square with a quarter bitten out of a corner (solidity 0.75).
+        let bitten = raster_contours(60, 60, |x, y| {
+            (10..50).contains(&x) && (10..50).contains(&y) && !(x >= 30 && y < 30)
+        });
+        for (name, c) in [("L", &l), ("bitten", &bitten)] {
+            let mut out = vec![];
+            Quads::default().extract(c, &hull, &mut out);
+            assert!(out.is_empty(), "{name}: {out:?}");
+        }
     }
 
     #[test]

@@ -95,6 +95,31 @@ pub fn refine_corners(
     dark_inside: bool,
     gamma: f32,
 ) -> [[f32; 2]; 4] {
+    refine_rounds(img, corners, cells, dark_inside, gamma, false)
+}
+
+/// [`refine_corners`]' first (wide) round only, about a third of its work: close enough to
+/// read the cells of a candidate whose corners were half a cell off (the detector's second
+/// reading, `DetectorParams::decode_refined_retry`), which the full refinement then finishes
+/// if it decodes.
+pub fn refine_corners_coarse(
+    img: ImageView<'_>,
+    corners: &[[f32; 2]; 4],
+    cells: usize,
+    dark_inside: bool,
+    gamma: f32,
+) -> [[f32; 2]; 4] {
+    refine_rounds(img, corners, cells, dark_inside, gamma, true)
+}
+
+fn refine_rounds(
+    img: ImageView<'_>,
+    corners: &[[f32; 2]; 4],
+    cells: usize,
+    dark_inside: bool,
+    gamma: f32,
+    coarse: bool,
+) -> [[f32; 2]; 4] {
     let lut = light_table(gamma);
     // The self-consistent crossing (see `crossing`) goes with reading in light: on linear
     // images it moved the worst frame of the synthetic `run` test from 0.098 m to 0.110 m
@@ -106,7 +131,7 @@ pub fn refine_corners(
     // started far off (see `move_limit`), so its lines were fitted to profiles laid along the
     // wrong sides: the wide round is run once more from where it ended.
     let mut rounds = [0usize, 1, 1];
-    let mut n_rounds = 2;
+    let mut n_rounds = if coarse { 1 } else { 2 };
     let mut k = 0;
     while k < n_rounds {
         let round = rounds[k];
@@ -135,7 +160,7 @@ pub fn refine_corners(
             }
         }
         c = next;
-        if k == 0 && far {
+        if k == 0 && far && !coarse {
             rounds = [0, 0, 1];
             n_rounds = 3;
         }
