@@ -595,7 +595,7 @@ fn retry_at_refined(
             continue;
         }
         if let Some(d) = decode::decode(img, &r, dicts, dp) {
-            if d.inverted != !dark_inside {
+            if d.inverted == dark_inside {
                 continue;
             }
             decoded[i] = Some(d);

@@ -132,7 +132,9 @@ pub struct DetectorParams {
     /// A contour that the quad fit refuses (a side with a notch several pixels deep, a spur at
     /// a corner: see `quads`) becomes a candidate from its convex hull when it fills at least
     /// this fraction of the hull's quad (its solidity); 0 = off. Needs `quad_max_vertices` > 4
-    /// (contours of 40 points or more only, as the reduction). Default 0.9.
+    /// (contours of 40 points or more only, as the reduction). Default 0.9; measured
+    /// (`scripts/bench_peers.py --sets t36-1280,photos,free`, the standard sets): the AprilTag
+    /// photos 41 → 42 of 47 tags with it alone, the rest unchanged; 0.85 and 0.8 find the same.
     /// A recording made before this existed has no such field and replays without it
     /// (`#[serde(default)]` here: 0, off), as it was made.
     #[serde(default)]
@@ -204,7 +206,11 @@ pub struct DetectorParams {
     /// over the limits) is refined as a marker would be and read again at the refined
     /// corners: a small or strongly foreshortened marker's quad corners can be half a cell
     /// off, enough to read the wrong cells (`examples/loss_stages.rs`: "quad border /
-    /// refined ok"). Needs `corner_refinement` `Lines`.
+    /// refined ok"). Needs `corner_refinement` `Lines`. Measured with the hull quads
+    /// (`scripts/bench_peers.py --sets t36-1280,photos,free`): tag36h11 1280x720 94 → 95 of 100,
+    /// the photos 42 → 43 of 47 (and 2 real tags their truth file does not list), the standard
+    /// sets 0.990 → 0.996 and 0.975 → 0.985, no detection on marker-free images; about 3 % more
+    /// instructions per 1280x720 frame, 8 % on the photos (valgrind, see README).
     /// A recording made before this existed has no such field and replays without it
     /// (`#[serde(default)]` here: false), as it was made.
     #[serde(default)]
