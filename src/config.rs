@@ -230,8 +230,12 @@ pub struct TrackingSection {
 pub struct PoseSection {
     pub max_reproj_px: Option<f64>,
     pub ambiguity_threshold: Option<f64>,
-    /// Prior corner noise (px) of the fix covariance (`pose::PoseOptions::pixel_sigma_px`).
+    /// Prior corner noise (px) of the fix covariance for a marker of 40 px side
+    /// (`pose::PoseOptions::pixel_sigma_px`).
     pub pixel_sigma_px: Option<f64>,
+    /// How that prior falls with the marker's side s: × (40 px / s)^this; 0 = one constant for
+    /// every size (`pose::PoseOptions::pixel_sigma_side_exponent`).
+    pub pixel_sigma_side_exponent: Option<f64>,
 }
 
 #[derive(Clone, Debug, Default, Deserialize, PartialEq)]
@@ -465,6 +469,12 @@ impl Config {
             self.pose.pixel_sigma_px,
             (1e-4, 1e3),
             "pixels",
+        )?;
+        number(
+            "pose.pixel_sigma_side_exponent",
+            self.pose.pixel_sigma_side_exponent,
+            (0.0, 3.0),
+            "",
         )?;
         if let Some(a) = self.pose.ambiguity_threshold {
             if !(a.is_finite() && (0.0..=1.0).contains(&a)) {

@@ -333,6 +333,9 @@ fn run_localiser(
     if let Some(v) = cfg.pose.pixel_sigma_px {
         locate.pose.pixel_sigma_px = v;
     }
+    if let Some(v) = cfg.pose.pixel_sigma_side_exponent {
+        locate.pose.pixel_sigma_side_exponent = v;
+    }
     Ok(Localiser::new(kind, mount, locate))
 }
 

@@ -30,11 +30,28 @@ pub struct PoseOptions {
     /// Pixel error added to both errors before taking their ratio, so that two solutions both
     /// fitting within the detector's noise count as ambiguous, and 0/0 is avoided. Default 0.1.
     pub ambiguity_floor_px: f64,
-    /// Prior 1-σ corner noise per pixel coordinate, for the pose covariance. Default 0.09 px:
-    /// the default detector's corner error on rendered frames with the held-out scenes' blur
-    /// and noise (0.088 px RMS, tests/fix_covariance.rs; docs/POSE.md "Covariance of a fix").
+    /// Prior 1-σ corner noise per pixel coordinate, for the pose covariance, of a marker whose
+    /// mean side is `pixel_sigma_ref_side_px`; other sizes scale by
+    /// `pixel_sigma_side_exponent` (see [`PoseOptions::prior_pixel_sigma`]). Default 0.070 px at
+    /// 40 px: the default detector's corner error on rendered frames with the held-out scenes'
+    /// blur and noise, fitted by maximum likelihood on walks that are not fix_covariance's
+    /// (tests/corner_noise.rs; docs/POSE.md "Covariance of a fix"). A recording made before
+    /// the field existed replays with 0.09, the constant of then.
     #[serde(default = "default_pixel_sigma")]
     pub pixel_sigma_px: f64,
+    /// The marker side (px, the quad's mean side) at which the prior is `pixel_sigma_px`.
+    /// Default 40 px (about the median marker of the walk the model was fitted on).
+    #[serde(default = "default_pixel_sigma_ref_side")]
+    pub pixel_sigma_ref_side_px: f64,
+    /// How the prior corner noise falls with the marker's side s: σ₀(s) = `pixel_sigma_px` ·
+    /// (`pixel_sigma_ref_side_px` / s)^this. The detector's corners are intersections of lines
+    /// fitted to the sides' edge points; a longer side has more of them, so its line (and both
+    /// corners on it) is better placed. Default 0.82, the default detector's measured fall-off
+    /// (0.20 px at 12–16 px, 0.14 at 16–23, 0.066 at 32–45, 0.050 at 64–90 px:
+    /// tests/corner_noise.rs). A recording made before this field existed replays with 0
+    /// (`#[serde(default)]`: one constant σ₀ whatever the size), as it was made.
+    #[serde(default)]
+    pub pixel_sigma_side_exponent: f64,
     /// Weight of that prior, in residual degrees of freedom: the σ used is
     /// √((ν₀·σ₀² + Σr²) / (ν₀ + 2)), pooling the prior with the marker's own 8 residuals
     /// (2 degrees of freedom after the 6 pose parameters). Default 8. A marker's own residuals
@@ -42,14 +59,54 @@ pub struct PoseOptions {
     /// time in 100), the prior alone would miss a badly fitting marker.
     #[serde(default = "default_pixel_sigma_dof")]
     pub pixel_sigma_prior_dof: f64,
+    /// When the two IPPE solutions refine into one minimum (the marker is seen near the fold
+    /// where its mirror ambiguity closes), widen the covariance along the line to the mirror
+    /// solution: see [`MERGED_BRANCH_SPREAD`]. Default true. A recording made before this
+    /// field existed replays without it (`#[serde(default)]`: false), as it was made.
+    #[serde(default)]
+    pub merged_branch_spread: bool,
 }
 
+/// `pixel_sigma_px` of a recording made before the field existed: the constant of then.
 fn default_pixel_sigma() -> f64 {
     0.09
 }
 
+/// `PoseOptions::default()`'s σ at the reference side (tests/corner_noise.rs).
+const DEFAULT_PIXEL_SIGMA_PX: f64 = 0.070;
+
+/// `PoseOptions::default()`'s fall-off with the side (tests/corner_noise.rs).
+const DEFAULT_PIXEL_SIGMA_SIDE_EXPONENT: f64 = 0.82;
+
 fn default_pixel_sigma_dof() -> f64 {
     8.0
+}
+
+fn default_pixel_sigma_ref_side() -> f64 {
+    40.0
+}
+
+/// The prior's side is clamped to this range (px) before the power law is applied, so a
+/// degenerate or huge quad cannot make σ₀ zero or infinite.
+const PRIOR_SIDE_RANGE_PX: (f64, f64) = (4.0, 4096.0);
+
+impl PoseOptions {
+    /// The prior corner noise σ₀ (px per coordinate) for a marker of mean side `side_px`:
+    /// `pixel_sigma_px` · (`pixel_sigma_ref_side_px` / side)^`pixel_sigma_side_exponent`,
+    /// exactly `pixel_sigma_px` when the exponent is 0 (recordings made before the per-size
+    /// model). Never negative; NaN only for a NaN option.
+    pub fn prior_pixel_sigma(&self, side_px: f64) -> f64 {
+        let s0 = self.pixel_sigma_px.max(0.0);
+        if self.pixel_sigma_side_exponent == 0.0 {
+            return s0;
+        }
+        let side = if side_px.is_finite() {
+            side_px.clamp(PRIOR_SIDE_RANGE_PX.0, PRIOR_SIDE_RANGE_PX.1)
+        } else {
+            self.pixel_sigma_ref_side_px
+        };
+        s0 * (self.pixel_sigma_ref_side_px / side).powf(self.pixel_sigma_side_exponent)
+    }
 }
 
 impl Default for PoseOptions {
@@ -60,8 +117,11 @@ impl Default for PoseOptions {
             max_reproj_px: 2.0,
             ambiguity_threshold: 0.6,
             ambiguity_floor_px: 0.1,
-            pixel_sigma_px: default_pixel_sigma(),
+            pixel_sigma_px: DEFAULT_PIXEL_SIGMA_PX,
             pixel_sigma_prior_dof: default_pixel_sigma_dof(),
+            pixel_sigma_ref_side_px: default_pixel_sigma_ref_side(),
+            pixel_sigma_side_exponent: DEFAULT_PIXEL_SIGMA_SIDE_EXPONENT,
+            merged_branch_spread: true,
         }
     }
 }
@@ -246,8 +306,16 @@ pub fn estimate_marker_pose_f64(
     if cand.len() == 2 && cand[1].1.total_cmp(&cand[0].1).is_lt() {
         cand.swap(0, 1);
     }
+    // Both branches in one minimum: the mirror IPPE solution (the unrefined one farther from
+    // the kept pose) spans the fold the quadratic covariance cannot see.
+    let mut merged_mirror = None;
     if cand.len() == 2 && cand[0].0.rotation_angle_to_deg(&cand[1].0) < SAME_SOLUTION_DEG {
         cand.truncate(1);
+        let (a0, a1) = (
+            cand[0].0.rotation_angle_to_deg(&sols[0].pose),
+            cand[0].0.rotation_angle_to_deg(&sols[1].pose),
+        );
+        merged_mirror = Some(if a1 >= a0 { sols[1].pose } else { sols[0].pose });
     }
     let ambiguity = match cand.get(1) {
         Some(alt) if alt.1 + floor > 0.0 => (cand[0].1 + floor) / (alt.1 + floor),
@@ -269,8 +337,12 @@ pub fn estimate_marker_pose_f64(
     }
     let (pose, err) = cand[chosen];
     let other = cand.get(1 - chosen).filter(|_| cand.len() == 2);
-    let cov = |p: &Pose| pose_covariance(camera, &obj, corners, p, opts);
-    let (covariance, pixel_sigma_px) = cov(&pose);
+    let side_px = mean_side_px(corners);
+    let cov = |p: &Pose| pose_covariance(camera, &obj, corners, side_px, p, opts);
+    let (mut covariance, pixel_sigma_px) = cov(&pose);
+    if let (true, Some(mirror)) = (opts.merged_branch_spread, merged_mirror) {
+        covariance += merged_branch_covariance(&pose, &mirror);
+    }
     // The other branch's covariance is read only where that branch can matter: by a map that may
     // switch to it (ambiguity above the threshold, `locate::WorldLocator`) or by the single-marker
     // mixture when its probability is not negligible (`locate::covariance`). Computing it for
@@ -281,13 +353,6 @@ pub fn estimate_marker_pose_f64(
                 || alternative_probability(err, *alt_err, pixel_sigma_px) > MIN_ALT_PROBABILITY
         })
         .map(|(p, _)| cov(p).0);
-    let side_px = (0..4)
-        .map(|i| {
-            let (a, b) = (corners[i], corners[(i + 1) % 4]);
-            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
-        })
-        .sum::<f64>()
-        / 4.0;
     Some(MarkerPose {
         rvec: pose.rvec(),
         tvec: pose.tvec(),
@@ -303,6 +368,41 @@ pub fn estimate_marker_pose_f64(
         covariance,
         alt_covariance,
     })
+}
+
+/// Mean side length (px) of a quad: `MarkerPose::side_px`, and the size the corner-noise prior
+/// is a function of.
+pub fn mean_side_px(corners: &[[f64; 2]; 4]) -> f64 {
+    (0..4)
+        .map(|i| {
+            let (a, b) = (corners[i], corners[(i + 1) % 4]);
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+        })
+        .sum::<f64>()
+        / 4.0
+}
+
+/// The share of d·dᵀ added to a merged marker's covariance, d the difference (δω, δt) from the
+/// kept pose to the mirror IPPE solution: near the fold of the mirror ambiguity the cost is flat
+/// (quartic) along d, so the first-order covariance, taken at the minimum, is far too small
+/// there (the worst single-marker fixes of tests/fix_covariance.rs are such markers, 4–9° off
+/// in tilt against a 1.3° σ). The true pose lies between the minimum and the mirror: taken as
+/// uniform on that segment, its second moment about the minimum is d·dᵀ/3. Not fitted: on that
+/// walk's 12 merged single-marker fixes the truth sat at a mean squared 0.15 of the way along d
+/// (docs/POSE.md), so 1/3 errs on the safe side.
+pub const MERGED_BRANCH_SPREAD: f64 = 1.0 / 3.0;
+
+/// [`MERGED_BRANCH_SPREAD`]·d·dᵀ in the covariance's parameters (camera-frame δω, then δt).
+fn merged_branch_covariance(kept: &Pose, mirror: &Pose) -> Matrix6<f64> {
+    let w = crate::geometry::se3::rvec_from_rotation(&(mirror.rotation * kept.rotation.inverse()));
+    let t = mirror.translation - kept.translation;
+    let d = nalgebra::Vector6::new(w.x, w.y, w.z, t.x, t.y, t.z);
+    let m = d * d.transpose() * MERGED_BRANCH_SPREAD;
+    if m.iter().all(|v| v.is_finite()) {
+        m
+    } else {
+        Matrix6::zeros()
+    }
 }
 
 /// Below this posterior probability the other IPPE branch is ignored by the covariance.
@@ -404,12 +504,13 @@ pub fn whiten_corner_rows<const C: usize>(
     Some(w)
 }
 
-/// The pixel σ from whitened residuals `ssr` (rᵀ·K⁻¹·r over the 8 corner coordinates, 2 degrees
-/// of freedom after the 6 pose parameters), pooled with the prior (see
+/// The pixel σ of a marker of mean side `side_px` from its whitened residuals `ssr` (rᵀ·K⁻¹·r
+/// over the 8 corner coordinates, 2 degrees of freedom after the 6 pose parameters), pooled
+/// with the prior [`PoseOptions::prior_pixel_sigma`] (see
 /// [`PoseOptions::pixel_sigma_prior_dof`]).
-pub fn pixel_sigma(opts: &PoseOptions, ssr: f64) -> f64 {
+pub fn pixel_sigma(opts: &PoseOptions, side_px: f64, ssr: f64) -> f64 {
     let nu0 = opts.pixel_sigma_prior_dof.max(0.0);
-    let s0 = opts.pixel_sigma_px.max(0.0);
+    let s0 = opts.prior_pixel_sigma(side_px);
     let ssr = if ssr.is_finite() { ssr.max(0.0) } else { 0.0 };
     ((nu0 * s0 * s0 + ssr) / (nu0 + 2.0)).sqrt()
 }
@@ -420,6 +521,7 @@ fn pose_covariance(
     camera: &Camera,
     object: &[Vector3<f64>; 4],
     corners: &[[f64; 2]; 4],
+    side_px: f64,
     pose: &Pose,
     opts: &PoseOptions,
 ) -> (Matrix6<f64>, f64) {
@@ -433,7 +535,7 @@ fn pose_covariance(
     ) else {
         return unknown;
     };
-    let sigma = pixel_sigma(opts, wr.norm_squared());
+    let sigma = pixel_sigma(opts, side_px, wr.norm_squared());
     match inverse_spd6(&wj.tr_mul(&wj)) {
         Some(c) => (c * (sigma * sigma), sigma),
         None => unknown,
@@ -465,6 +567,86 @@ pub fn axes_in_image(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A recording made before the per-size prior and the merged-branch spread replays with one
+    /// constant σ₀ of 0.09 px and no spread, bit-exact; today's default is the per-size model.
+    #[test]
+    fn a_recording_made_before_the_per_size_prior_replays_with_the_constant() {
+        let live = PoseOptions::default();
+        assert!(live.pixel_sigma_side_exponent > 0.0 && live.merged_branch_spread);
+        // Smaller markers are noisier; at the reference side the prior is `pixel_sigma_px`.
+        assert_eq!(
+            live.prior_pixel_sigma(live.pixel_sigma_ref_side_px),
+            live.pixel_sigma_px
+        );
+        assert!(live.prior_pixel_sigma(15.0) > 2.0 * live.prior_pixel_sigma(50.0));
+        for s in [f64::NAN, f64::INFINITY, 0.0, -3.0, 1e9] {
+            let p = live.prior_pixel_sigma(s);
+            assert!(p.is_finite() && p > 0.0, "side {s}: {p}");
+        }
+        let mut old = serde_json::to_value(&live).unwrap();
+        for k in [
+            "pixel_sigma_px",
+            "pixel_sigma_ref_side_px",
+            "pixel_sigma_side_exponent",
+            "merged_branch_spread",
+        ] {
+            old.as_object_mut().unwrap().remove(k);
+        }
+        let old: PoseOptions = serde_json::from_value(old).unwrap();
+        assert!(!old.merged_branch_spread && old.pixel_sigma_side_exponent == 0.0);
+        for s in [10.0, 40.0, 300.0] {
+            assert_eq!(old.prior_pixel_sigma(s), 0.09);
+        }
+        // A recording of the 0.09 constant (the field present, the exponent not): the constant.
+        let mut then = serde_json::to_value(&live).unwrap();
+        then["pixel_sigma_px"] = 0.09.into();
+        then.as_object_mut()
+            .unwrap()
+            .remove("pixel_sigma_side_exponent");
+        let then: PoseOptions = serde_json::from_value(then).unwrap();
+        assert_eq!(then.prior_pixel_sigma(17.0), 0.09);
+        let back: PoseOptions =
+            serde_json::from_str(&serde_json::to_string(&live).unwrap()).unwrap();
+        assert_eq!(
+            back.pixel_sigma_side_exponent,
+            live.pixel_sigma_side_exponent
+        );
+        assert_eq!(back.merged_branch_spread, live.merged_branch_spread);
+    }
+
+    /// A 43 px marker seen nearly face-on at 2.2 m (frame 456 of tests/fix_covariance.rs's walk,
+    /// its detected corners): both IPPE solutions refine into one minimum, and the spread widens
+    /// the rotation covariance along the mirror direction (the truth was 8.7° off in tilt, the
+    /// quadratic covariance alone gave 1.3°).
+    #[test]
+    fn merged_branches_widen_the_covariance() {
+        let cam = Camera::new(640, 480, 544.0, 544.0, 319.5, 239.5, &[]).unwrap();
+        let corners = [
+            [80.17559, 54.38685],
+            [124.50318, 54.90846],
+            [128.58426, 97.24802],
+            [85.58205, 97.66288],
+        ];
+        let on = PoseOptions::default();
+        let off = PoseOptions {
+            merged_branch_spread: false,
+            ..PoseOptions::default()
+        };
+        let a = estimate_marker_pose(&corners, 0.16, &cam, &on, None).unwrap();
+        let b = estimate_marker_pose(&corners, 0.16, &cam, &off, None).unwrap();
+        assert!(a.alt.is_none() && b.alt.is_none(), "{:?}", a.alt);
+        assert_eq!(a.rvec, b.rvec);
+        let rot = |c: &Matrix6<f64>| c.fixed_view::<3, 3>(0, 0).trace().sqrt().to_degrees();
+        let (wide, narrow) = (rot(&a.covariance), rot(&b.covariance));
+        assert!(
+            wide > 3.0 * narrow && wide > 4.0,
+            "{wide:.2}° vs {narrow:.2}°"
+        );
+        // The spread only adds: the difference is positive semi-definite.
+        let ev = (a.covariance - b.covariance).symmetric_eigenvalues();
+        assert!(ev.iter().all(|&e| e > -1e-12), "{ev}");
+    }
 
     /// For an axis-aligned square each corner coordinate has unit variance, the two ends of a
     /// side are correlated −0.5 along its normal, and nothing else is correlated.

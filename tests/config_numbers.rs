@@ -65,6 +65,8 @@ const KEYS: &[(&str, &str, Kind, &str)] = &[
     ("detector", "error_correction_rate", Kind::Float, ""),
     ("pose", "max_reproj_px", Kind::Float, ""),
     ("pose", "ambiguity_threshold", Kind::Float, ""),
+    ("pose", "pixel_sigma_px", Kind::Float, ""),
+    ("pose", "pixel_sigma_side_exponent", Kind::Float, ""),
     ("health", "every_s", Kind::Float, ""),
     ("record", "downscale", Kind::Int, ""),
     ("record", "max_file_mb", Kind::Int, ""),

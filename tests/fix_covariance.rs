@@ -19,7 +19,7 @@ use markerloc::locate::{
     planar, CameraMount, GroundPlane, Localiser, LocaliserKind, LocateOptions,
 };
 use markerloc::map::MarkerMap;
-use markerloc::pose::{estimate_poses, PoseOptions};
+use markerloc::pose::{corner_noise_shape, estimate_poses, mean_side_px, PoseOptions};
 use markerloc::rng::SplitMix64;
 use markerloc::synth::walk::{Walk, WalkOptions};
 use nalgebra::{Rotation3, Vector3};
@@ -199,11 +199,11 @@ fn perturbed(map: &MarkerMap, sigma: [f64; 2], seed: u64) -> MarkerMap {
     out
 }
 
-/// Mean NEES / dof must lie in [0.6, 1.5]: above, the covariances are over-confident (unsafe to
-/// fuse); below, needlessly pessimistic. The lower bound was 0.7 until the contrast-relative
-/// threshold and the candidate-quad stages became the default (2026-12-25): their cleaner
-/// detections left the map walk at NEES3 / 3 = 0.69 and NEES6 / 6 = 0.72 with the unchanged
-/// corner-noise model, i.e. covariances about 1.4x conservative there (issue 16's note).
+/// Mean NEES / dof must lie in [0.7, 1.5]: above, the covariances are over-confident (unsafe to
+/// fuse); below, needlessly pessimistic. (With one constant corner noise of 0.09 px the map walk
+/// fell to NEES3 / 3 = 0.69 once the contrast-relative threshold and the candidate-quad stages
+/// became the default, 2026-12-25, and the bound was lowered to 0.6 for a day; the per-size
+/// corner noise of tests/corner_noise.rs and the merged-branch spread brought it back.)
 fn assert_band(name: &str, n: &Nees) {
     n.report(name);
     let (r6, r3) = n.ratios();
@@ -218,11 +218,11 @@ fn assert_band(name: &str, n: &Nees) {
         n.unknown
     );
     assert!(
-        (0.6..=1.5).contains(&r6),
+        (0.7..=1.5).contains(&r6),
         "{name}: mean NEES6 / 6 = {r6:.2}"
     );
     assert!(
-        (0.6..=1.5).contains(&r3),
+        (0.7..=1.5).contains(&r3),
         "{name}: mean NEES3 / 3 = {r3:.2}"
     );
 }
@@ -251,13 +251,19 @@ fn map_fixes_are_consistent() {
     assert_band("map (σ 5 mm, 0.3°)", &n);
 }
 
-/// The pixel σ prior (`PoseOptions::pixel_sigma_px`) is the detector's measured corner noise on
-/// these frames: every detected corner against its exact projection. Also checks there is no
-/// radial corner bias left (corners pulled inside the marker make every marker look farther and
-/// every covariance optimistic in depth), which no σ could absorb.
+/// The pixel σ prior (`PoseOptions::prior_pixel_sigma`, fitted on other walks by
+/// tests/corner_noise.rs) is the detector's corner noise on these frames too, size by size:
+/// every detected marker against its exact projection, per side bin σ² = mean eᵀK⁻¹e / 8 (the
+/// statistic the covariance uses). Also checks there is no radial corner bias left (corners
+/// pulled inside the marker make every marker look farther and every covariance optimistic in
+/// depth), which no σ could absorb.
 #[test]
 fn pixel_sigma_prior_is_the_measured_corner_noise() {
     let walk = walk();
+    let opts = PoseOptions::default();
+    let edges = [12.0, 23.0, 32.0, 45.0, 64.0, 1e9];
+    // Per bin: markers, Σ eᵀK⁻¹e / σ₀(side)², Σ eᵀK⁻¹e.
+    let mut bins = [(0usize, 0.0, 0.0); 5];
     let (mut s2, mut n, mut radial) = (0.0, 0usize, 0.0);
     for (k, found) in detections() {
         for (id, tc) in walk.true_corners(*k, 10.0) {
@@ -267,23 +273,55 @@ fn pixel_sigma_prior_is_the_measured_corner_noise() {
             let c = tc
                 .iter()
                 .fold([0.0, 0.0], |a, p| [a[0] + p[0] / 4.0, a[1] + p[1] / 4.0]);
-            for (d, t) in m.corners.iter().zip(&tc) {
-                let (dx, dy) = (d[0] as f64 - t[0], d[1] as f64 - t[1]);
+            let dc = m.corners.map(|p| [p[0] as f64, p[1] as f64]);
+            let mut e = nalgebra::SVector::<f64, 8>::zeros();
+            for (i, (d, t)) in dc.iter().zip(&tc).enumerate() {
+                let (dx, dy) = (d[0] - t[0], d[1] - t[1]);
                 let (rx, ry) = (t[0] - c[0], t[1] - c[1]);
+                (e[2 * i], e[2 * i + 1]) = (dx, dy);
                 s2 += dx * dx + dy * dy;
                 radial += (dx * rx + dy * ry) / rx.hypot(ry);
                 n += 1;
+            }
+            let side = mean_side_px(&dc);
+            let Some(ki) = corner_noise_shape(&dc).and_then(|k| k.try_inverse()) else {
+                continue;
+            };
+            let q = (e.transpose() * ki * e)[(0, 0)];
+            if let Some(b) = edges.windows(2).position(|w| side >= w[0] && side < w[1]) {
+                bins[b].0 += 1;
+                bins[b].1 += q / opts.prior_pixel_sigma(side).powi(2);
+                bins[b].2 += q;
             }
         }
     }
     let rms = (s2 / (2 * n) as f64).sqrt();
     let bias = radial / n as f64;
-    let prior = PoseOptions::default().pixel_sigma_px;
-    eprintln!("corners: {n}, error RMS per coordinate {rms:.4} px (prior {prior}), mean radial offset {bias:+.4} px");
-    assert!(n >= 1000, "only {n} corners matched");
-    assert!(
-        (rms / prior - 1.0).abs() < 0.2,
-        "corner noise {rms:.4} px vs the prior {prior} px"
+    eprintln!(
+        "corners: {n}, error RMS per coordinate {rms:.4} px, mean radial offset {bias:+.4} px"
     );
+    assert!(n >= 1000, "only {n} corners matched");
+    let mut checked = 0;
+    for (w, (m, ratio, q)) in edges.windows(2).zip(bins) {
+        let (ratio, sigma) = (
+            (ratio / (8.0 * m as f64)).sqrt(),
+            (q / (8.0 * m as f64)).sqrt(),
+        );
+        eprintln!(
+            "side {:.0}–{:.0} px: {m} markers, corner σ {sigma:.4} px = {ratio:.2} × the prior",
+            w[0],
+            w[1].min(999.0)
+        );
+        if m >= 50 {
+            checked += 1;
+            assert!(
+                (ratio - 1.0).abs() < 0.25,
+                "side {}–{} px: corner noise {ratio:.2} × the prior",
+                w[0],
+                w[1]
+            );
+        }
+    }
+    assert!(checked >= 3, "only {checked} side bins with 50 markers");
     assert!(bias.abs() < 0.05, "radial corner bias {bias:.4} px");
 }
