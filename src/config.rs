@@ -205,6 +205,16 @@ pub struct DetectorSection {
     /// cell (px) it applies to (default 4).
     pub decode_sharpening: Option<f64>,
     pub sharpen_max_cell_px: Option<f64>,
+    /// Read a failed candidate's cells against levels constant along one direction (a cast
+    /// shadow's edge; default true).
+    pub local_levels_directional: Option<bool>,
+    /// Hole borders as candidates of dark-bordered markers, whose outer border a shadow or
+    /// clutter joins to its surroundings (default true).
+    pub dark_hole_candidates: Option<bool>,
+    /// Least fill of a notched contour's convex-hull quad (0 = off; default 0.9).
+    pub quad_hull_solidity: Option<f64>,
+    /// Decode near-miss candidates again at refined corners (default true).
+    pub decode_refined_retry: Option<bool>,
 }
 
 /// `[tracking]`: video mode of `run` (`crate::detect::track`).
@@ -569,6 +579,16 @@ impl Config {
         if let Some(v) = d.edge_model {
             p.edge_model = v;
         }
+        let flags = [
+            (d.local_levels_directional, &mut p.local_levels_directional),
+            (d.dark_hole_candidates, &mut p.dark_hole_candidates),
+            (d.decode_refined_retry, &mut p.decode_refined_retry),
+        ];
+        for (value, field) in flags {
+            if let Some(v) = value {
+                *field = v;
+            }
+        }
         let numbers = [
             (d.min_marker_px, &mut p.min_marker_px),
             (d.min_confidence, &mut p.min_confidence),
@@ -590,6 +610,7 @@ impl Config {
             ),
             (d.decode_sharpening, &mut p.decode_sharpening),
             (d.sharpen_max_cell_px, &mut p.sharpen_max_cell_px),
+            (d.quad_hull_solidity, &mut p.quad_hull_solidity),
         ];
         for (value, field) in numbers {
             if let Some(v) = value {

@@ -256,7 +256,9 @@ fn detector_keys_reach_the_detector() {
     let text = "[detector]\nmin_marker_px = 12.0\nmin_confidence = 0.3\n\
         adaptive_thresh_contrast_rate = 0.05\nadaptive_thresh_constant_min = 3.0\n\
         adaptive_thresh_flat_range = 20.0\nlocal_levels_min_clearance = 0.0\n\
-        decode_sharpening = 0.5\nsharpen_max_cell_px = 6.0\nedge_ruler = false\n";
+        decode_sharpening = 0.5\nsharpen_max_cell_px = 6.0\nedge_ruler = false\n\
+        edge_model = false\nlocal_levels_directional = false\ndark_hole_candidates = false\n\
+        quad_hull_solidity = 0.8\ndecode_refined_retry = false\n";
     let p = Config::from_toml_str(text)
         .unwrap()
         .detector_params(DetectorParams::default())
@@ -272,6 +274,11 @@ fn detector_keys_reach_the_detector() {
         decode_sharpening: 0.5,
         sharpen_max_cell_px: 6.0,
         edge_ruler: false,
+        edge_model: false,
+        local_levels_directional: false,
+        dark_hole_candidates: false,
+        quad_hull_solidity: 0.8,
+        decode_refined_retry: false,
         ..d
     };
     assert_eq!(p, want);
