@@ -132,9 +132,9 @@ fn small_markers_on_gamma_encoded_renders_are_unbiased_by_the_grid_fit() {
         "too few markers found: {n}, {n_off}"
     );
     // Within ±0.15 px, not the issue's ±0.1: on main after the merges of 2026-12-25 the hull
-    // quads and the second reading add three small markers here whose fits are refused (a
-    // corner moving more than half a cell), and the mean over all 20 is −0.104 px (−0.053 on
-    // the 17 found before them).
+    // quads and the second reading add three small markers here, two of them with corners
+    // 1–1.5 px off that the fit does not bring back, and the mean over all 20 is −0.104 px
+    // (−0.053 on the 17 found before them).
     assert!(bias.abs() < 0.15, "small-marker radial bias {bias:.3} px");
     assert!(
         bias_off < -0.2,
