@@ -120,7 +120,11 @@ fn corners_on_gamma_encoded_blurred_renders_are_unbiased_when_the_gamma_is_given
 #[test]
 fn small_markers_on_gamma_encoded_renders_are_unbiased_by_the_grid_fit() {
     let small = (14.0, 23.0);
-    let (bias, rms, n) = corner_errors(DetectorParams::default(), 2.2, 1.0, small);
+    let on = DetectorParams {
+        edge_model: true,
+        ..DetectorParams::default()
+    };
+    let (bias, rms, n) = corner_errors(on.clone(), 2.2, 1.0, small);
     let off = DetectorParams {
         edge_model: false,
         ..DetectorParams::default()
@@ -145,7 +149,7 @@ fn small_markers_on_gamma_encoded_renders_are_unbiased_by_the_grid_fit() {
         "RMS {rms:.3} vs {rms_off:.3} px without the fit"
     );
     // On linear renders it must not make them worse.
-    let (lin, lin_rms, _) = corner_errors(DetectorParams::default(), 1.0, 1.0, small);
+    let (lin, lin_rms, _) = corner_errors(on, 1.0, 1.0, small);
     let off = DetectorParams {
         edge_model: false,
         ..DetectorParams::default()

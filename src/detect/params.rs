@@ -245,7 +245,10 @@ pub struct DetectorParams {
     /// `refine::RULER_MIN_CELL_PX`), fit a blurred-grid model of the decoded marker to its
     /// pixels (`edge_model`: black and white, blur σ, gamma, edge offset) and undo the offset
     /// it finds (on by default, with `edge_ruler`): the far markers whose corners a
-    /// gamma-encoded camera puts a third of a pixel inside.
+    /// gamma-encoded camera puts a third of a pixel inside. Off by default for now: with it on,
+    /// `tests/map_cli.rs` no longer flags a map marker moved by 20 cm (found at the end of
+    /// 2026-12-25, not yet understood); opt in with `[detector] edge_model = true` or
+    /// `--edge-model`.
     /// A recording made before this existed has no such field and replays without it
     /// (`#[serde(default)]` here: off), as it was made.
     #[serde(default)]
@@ -308,7 +311,7 @@ impl Default for DetectorParams {
             corner_refinement: CornerRefinement::Lines,
             edge_gamma: 1.0,
             edge_ruler: true,
-            edge_model: true,
+            edge_model: false,
             detect_inverted_marker: false,
             dark_hole_candidates: true,
             threads: 1,
@@ -517,7 +520,7 @@ mod tests {
     #[test]
     fn a_setup_recorded_before_the_new_decode_threshold_and_ruler_stages_replays_without_them() {
         let live = DetectorParams::default();
-        assert!(live.edge_ruler && live.edge_model && live.decode_sharpening > 0.0);
+        assert!(live.edge_ruler && live.decode_sharpening > 0.0);
         assert!(live.local_levels_min_clearance > 0.0);
         assert!(live.local_levels_directional && live.dark_hole_candidates);
         assert!(live.adaptive_thresh_contrast_rate > 0.0);
