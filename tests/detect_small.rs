@@ -7,50 +7,10 @@ use markerloc::detect::{Detector, DetectorParams};
 use markerloc::dictionary::Dictionary;
 use markerloc::synth::{random_scene, render, Effects, RandomSceneOptions};
 
-/// (found, visible, wrong ids) over the scenes, for one detector.
-fn score(
-    det: &mut Detector,
-    scenes: &[(markerloc::image::GrayImage, markerloc::synth::GroundTruth)],
-) -> (usize, usize, usize) {
-    let (mut found, mut total, mut wrong) = (0, 0, 0);
-    for (img, truth) in scenes {
-        let ms = det.detect(img.view().unwrap()).to_vec();
-        let centre = |c: &[[f64; 2]; 4]| {
-            [
-                c.iter().map(|p| p[0]).sum::<f64>() / 4.0,
-                c.iter().map(|p| p[1]).sum::<f64>() / 4.0,
-            ]
-        };
-        for m in &ms {
-            let mc = centre(&m.corners.map(|p| [p[0] as f64, p[1] as f64]));
-            // A detection over a truth marker with another id is a wrong id.
-            let over = truth.markers.iter().find(|t| {
-                let tc = centre(&t.corners);
-                (mc[0] - tc[0]).hypot(mc[1] - tc[1]) < 0.5 * t.side_px.max(8.0)
-            });
-            match over {
-                Some(t) if t.id == m.id => {}
-                _ => wrong += 1,
-            }
-        }
-        for t in truth.markers.iter().filter(|t| t.visible) {
-            total += 1;
-            let tc = centre(&t.corners);
-            if ms.iter().any(|m| {
-                let mc = centre(&m.corners.map(|p| [p[0] as f64, p[1] as f64]));
-                m.id == t.id && (mc[0] - tc[0]).hypot(mc[1] - tc[1]) < (0.5 * t.side_px).max(4.0)
-            }) {
-                found += 1;
-            }
-        }
-    }
-    (found, total, wrong)
-}
+mod scoring;
+use scoring::{score, Scene};
 
-fn scenes(
-    markers: usize,
-    seed0: u64,
-) -> Vec<(markerloc::image::GrayImage, markerloc::synth::GroundTruth)> {
+fn scenes(markers: usize, seed0: u64) -> Vec<Scene> {
     let dict = Dictionary::predefined("DICT_APRILTAG_36h11").unwrap();
     let mut o = RandomSceneOptions::new(640, 480, dict);
     o.markers = markers;

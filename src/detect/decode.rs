@@ -52,6 +52,33 @@ pub struct DecodeParams {
     pub sharpen_max_cell_px: f32,
 }
 
+/// The projective map of the unit square onto the quad `q` (`(0,0)→q[0]`, `(1,0)→q[1]`,
+/// `(1,1)→q[2]`, `(0,1)→q[3]`) as the eight entries of its matrix (row-major, the last one 1):
+/// x = (m0·u + m1·v + m2)/w, y = (m3·u + m4·v + m5)/w, w = m6·u + m7·v + 1 (Heckbert's closed
+/// form). `None` when the quad is degenerate.
+pub fn unit_square_to_quad(q: &[[f32; 2]; 4]) -> Option<[f64; 8]> {
+    let [p0, p1, p2, p3] = q.map(|p| [p[0] as f64, p[1] as f64]);
+    let (dx1, dx2, dx3) = (p1[0] - p2[0], p3[0] - p2[0], p0[0] - p1[0] + p2[0] - p3[0]);
+    let (dy1, dy2, dy3) = (p1[1] - p2[1], p3[1] - p2[1], p0[1] - p1[1] + p2[1] - p3[1]);
+    let den = dx1 * dy2 - dx2 * dy1;
+    if den.abs() < 1e-9 || !den.is_finite() {
+        return None;
+    }
+    let g = (dx3 * dy2 - dx2 * dy3) / den;
+    let h = (dx1 * dy3 - dx3 * dy1) / den;
+    let m = [
+        p1[0] - p0[0] + g * p1[0],
+        p3[0] - p0[0] + h * p3[0],
+        p0[0],
+        p1[1] - p0[1] + g * p1[1],
+        p3[1] - p0[1] + h * p3[1],
+        p0[1],
+        g,
+        h,
+    ];
+    m.iter().all(|v| v.is_finite()).then_some(m)
+}
+
 /// A projective map from the marker grid square `[0,1]²` to the image (Heckbert's closed form of
 /// the square-to-quad homography; no linear solve).
 #[derive(Clone, Copy, Debug)]
@@ -64,28 +91,7 @@ pub struct SquareToQuad {
 impl SquareToQuad {
     /// `(0,0)→q[0]`, `(1,0)→q[1]`, `(1,1)→q[2]`, `(0,1)→q[3]`; `None` when degenerate.
     pub fn new(q: &[[f32; 2]; 4]) -> Option<Self> {
-        let [p0, p1, p2, p3] = q.map(|p| [p[0] as f64, p[1] as f64]);
-        let (dx1, dx2, dx3) = (p1[0] - p2[0], p3[0] - p2[0], p0[0] - p1[0] + p2[0] - p3[0]);
-        let (dy1, dy2, dy3) = (p1[1] - p2[1], p3[1] - p2[1], p0[1] - p1[1] + p2[1] - p3[1]);
-        let den = dx1 * dy2 - dx2 * dy1;
-        if den.abs() < 1e-9 || !den.is_finite() {
-            return None;
-        }
-        let g = (dx3 * dy2 - dx2 * dy3) / den;
-        let h = (dx1 * dy3 - dx3 * dy1) / den;
-        let m = [
-            p1[0] - p0[0] + g * p1[0],
-            p3[0] - p0[0] + h * p3[0],
-            p0[0],
-            p1[1] - p0[1] + g * p1[1],
-            p3[1] - p0[1] + h * p3[1],
-            p0[1],
-            g,
-            h,
-        ];
-        if m.iter().any(|v| !v.is_finite()) {
-            return None;
-        }
+        let m = unit_square_to_quad(q)?;
         let bbox = [
             q.iter().map(|p| p[0]).fold(f32::INFINITY, f32::min),
             q.iter().map(|p| p[0]).fold(f32::NEG_INFINITY, f32::max),
@@ -900,21 +906,7 @@ fn coons_bits(
             let (gr, gc) = (r + b, c + b);
             let black = coons(&black_side, m - 1, gr, gc);
             let white = coons(&white_side, m + 1, gr + 1, gc + 1);
-            let half = 0.5 * (white - black);
-            if half.is_nan() || half < 0.5 * p.min_std_dev.max(1.0) {
-                return Err(LocalRefusal::Contrast);
-            }
-            let v = at(gr + 1, gc + 1);
-            let d = (v - (black + half)) / half;
-            // Clear of the threshold, and not far beyond either level (a cell much darker
-            // than the border or much lighter than the quiet zone is not the print's).
-            let away = d.abs();
-            if away.is_nan() || away < p.local_levels_min_clearance {
-                return Err(LocalRefusal::Unclear);
-            }
-            if away > LOCAL_MAX_EXCESS {
-                return Err(LocalRefusal::Excess);
-            }
+            let d = against_levels(at(gr + 1, gc + 1), black, white, p)?;
             clean += d.abs().min(1.0);
             if d > 0.0 {
                 code |= 1 << (r * n + c);
@@ -927,6 +919,26 @@ fn coons_bits(
         clean,
         cells: m * m,
     })
+}
+
+/// A data cell's value `v` against its local `black` and `white` levels: its signed distance
+/// from the mid-level in half-contrasts (positive = white). Refused when the levels are too
+/// close, the cell is not clear of the threshold, or it is far beyond either level (a cell much
+/// darker than the border or much lighter than the quiet zone is not the print's).
+fn against_levels(v: f32, black: f32, white: f32, p: &DecodeParams) -> Result<f32, LocalRefusal> {
+    let half = 0.5 * (white - black);
+    if half.is_nan() || half < 0.5 * p.min_std_dev.max(1.0) {
+        return Err(LocalRefusal::Contrast);
+    }
+    let d = (v - (black + half)) / half;
+    let away = d.abs();
+    if away.is_nan() || away < p.local_levels_min_clearance {
+        return Err(LocalRefusal::Unclear);
+    }
+    if away > LOCAL_MAX_EXCESS {
+        return Err(LocalRefusal::Excess);
+    }
+    Ok(d)
 }
 
 /// Directions tried by [`directional_bits`] (over half a turn).
@@ -1024,18 +1036,7 @@ fn directional_bits(
             let pt = [gc as f32 + 0.5, gr as f32 + 0.5];
             let [b1, b2, tb, w1, w2, tw] = levels(pt, d).ok_or(LocalRefusal::Degenerate)?;
             let (lo, hi) = (b1 + (b2 - b1) * tb, w1 + (w2 - w1) * tw);
-            let hc = 0.5 * (hi - lo);
-            if hc.is_nan() || hc < 0.5 * p.min_std_dev.max(1.0) {
-                return Err(LocalRefusal::Contrast);
-            }
-            let dv = (at(gr, gc) - (lo + hc)) / hc;
-            let away = dv.abs();
-            if away.is_nan() || away < p.local_levels_min_clearance {
-                return Err(LocalRefusal::Unclear);
-            }
-            if away > LOCAL_MAX_EXCESS {
-                return Err(LocalRefusal::Excess);
-            }
+            let dv = against_levels(at(gr, gc), lo, hi, p)?;
             clean += dv.abs().min(1.0);
             if dv > 0.0 {
                 code |= 1 << (r * n + c);

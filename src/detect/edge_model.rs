@@ -181,28 +181,9 @@ pub fn fitted_corners(
 /// The homography from cell coordinates ([0, k]², (0, 0) at `q[0]`, x towards `q[1]`) to the
 /// image.
 fn grid_to_image(q: &[[f32; 2]; 4], k: f64) -> Option<Matrix3<f64>> {
-    let [p0, p1, p2, p3] = q.map(|p| [p[0] as f64, p[1] as f64]);
-    let (dx1, dx2, dx3) = (p1[0] - p2[0], p3[0] - p2[0], p0[0] - p1[0] + p2[0] - p3[0]);
-    let (dy1, dy2, dy3) = (p1[1] - p2[1], p3[1] - p2[1], p0[1] - p1[1] + p2[1] - p3[1]);
-    let den = dx1 * dy2 - dx2 * dy1;
-    if den.abs() < 1e-9 || !den.is_finite() {
-        return None;
-    }
-    let g = (dx3 * dy2 - dx2 * dy3) / den;
-    let h = (dx1 * dy3 - dx3 * dy1) / den;
-    let unit = Matrix3::new(
-        p1[0] - p0[0] + g * p1[0],
-        p3[0] - p0[0] + h * p3[0],
-        p0[0],
-        p1[1] - p0[1] + g * p1[1],
-        p3[1] - p0[1] + h * p3[1],
-        p0[1],
-        g,
-        h,
-        1.0,
-    );
-    let m = unit * Matrix3::new(1.0 / k, 0.0, 0.0, 0.0, 1.0 / k, 0.0, 0.0, 0.0, 1.0);
-    m.iter().all(|v| v.is_finite()).then_some(m)
+    let m = super::decode::unit_square_to_quad(q)?;
+    let unit = Matrix3::new(m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], 1.0);
+    Some(unit * Matrix3::new(1.0 / k, 0.0, 0.0, 0.0, 1.0 / k, 0.0, 0.0, 0.0, 1.0))
 }
 
 /// One pixel: its cell coordinates and stored value.

@@ -628,34 +628,12 @@ mod tests {
     /// The contours of a binary image whose dark pixels are those whose centres lie inside the
     /// convex polygon `poly` (clockwise on screen), as the border follower gives them.
     fn filled_polygon_contours(w: usize, h: usize, poly: &[[f64; 2]]) -> Contours {
-        let stride = w + 2;
-        let mut data = vec![0u8; stride * (h + 2)];
-        for y in 0..h {
-            for x in 0..w {
-                let inside = (0..poly.len()).all(|k| {
-                    let (a, b) = (poly[k], poly[(k + 1) % poly.len()]);
-                    (b[0] - a[0]) * (y as f64 - a[1]) - (b[1] - a[1]) * (x as f64 - a[0]) >= 0.0
-                });
-                data[(y + 1) * stride + x + 1] = inside as u8;
-            }
-        }
-        let bin = crate::detect::threshold::BinaryImage {
-            data: &mut data,
-            width: w,
-            height: h,
-            stride,
-        };
-        let mut c = Contours::default();
-        c.find(
-            bin,
-            &crate::detect::contours::BorderFilter {
-                min_len: 8,
-                max_len: 10_000,
-                holes: false,
-                slack: 1.0,
-            },
-        );
-        c
+        raster_contours_with(w, h, 1.0, |x, y| {
+            (0..poly.len()).all(|k| {
+                let (a, b) = (poly[k], poly[(k + 1) % poly.len()]);
+                (b[0] - a[0]) * (y as f64 - a[1]) - (b[1] - a[1]) * (x as f64 - a[0]) >= 0.0
+            })
+        })
     }
 
     fn limits(w: usize, h: usize, max_vertices: usize, line_corners: bool) -> QuadLimits {
@@ -791,6 +769,16 @@ mod tests {
 
     /// The contours of a `w × h` binary image whose dark pixels are those for which `dark(x, y)`.
     fn raster_contours(w: usize, h: usize, dark: impl Fn(i64, i64) -> bool) -> Contours {
+        raster_contours_with(w, h, 2.0, dark)
+    }
+
+    /// [`raster_contours`] with the border filter's convexity `slack`.
+    fn raster_contours_with(
+        w: usize,
+        h: usize,
+        slack: f32,
+        dark: impl Fn(i64, i64) -> bool,
+    ) -> Contours {
         let stride = w + 2;
         let mut data = vec![0u8; stride * (h + 2)];
         for y in 0..h {
@@ -811,7 +799,7 @@ mod tests {
                 min_len: 8,
                 max_len: 10_000,
                 holes: false,
-                slack: 2.0,
+                slack,
             },
         );
         c
