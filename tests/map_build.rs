@@ -281,6 +281,58 @@ fn map_check_names_the_marker_that_moved() {
     assert!(same.markers.iter().all(|m| m.median_px < 1.0));
 }
 
+/// A moved marker seen only together with one other marker: each such frame says only that the
+/// two disagree. The other one fits its companions in its remaining frames, so the moved one
+/// is named — whichever of the two the frame's camera would have come from.
+#[test]
+fn map_check_names_a_moved_marker_seen_only_in_pairs() {
+    let walk = small_walk(13, 120);
+    let cam = camera_of(&walk);
+    let truth = walk.map.clone();
+    let mut moved = walk.clone();
+    let m0 = moved.map.markers.get_mut(&0).unwrap();
+    let along = m0.world_from_marker.rotation * Vector3::x();
+    m0.world_from_marker.translation += 0.10 * along;
+    // Exact corners: the two markers of a pair fit their own cameras equally well (a tie that
+    // the lower id, the moved marker, would win if it could vouch for itself).
+    let all = observe(&moved, 0.0, 1, 0);
+    let mut obs: Vec<Sighting> = Vec::new();
+    let mut paired_frames = 0;
+    for k in 0..120 {
+        let frame: Vec<&Sighting> = all.iter().filter(|o| o.frame == k).collect();
+        if frame.iter().any(|o| o.id == 0) {
+            // Marker 0 and the next marker only.
+            let mut ids: Vec<u32> = frame.iter().map(|o| o.id).collect();
+            ids.sort_unstable();
+            if ids.len() >= 2 {
+                paired_frames += 1;
+                obs.extend(
+                    frame
+                        .iter()
+                        .filter(|o| o.id == 0 || o.id == ids[1])
+                        .map(|o| (*o).clone()),
+                );
+            }
+        } else {
+            obs.extend(frame.into_iter().cloned());
+        }
+    }
+    assert!(paired_frames >= 3, "{paired_frames}");
+    let report = check_map(&obs, 120, &cam, &truth, &CheckOptions::default());
+    assert_eq!(report.moved, vec![0], "{:#?}", report.markers);
+    let m = report.markers.iter().find(|m| m.id == 0).unwrap();
+    assert_eq!(m.frames_off, m.frames, "{m:?}");
+    assert!(
+        report
+            .markers
+            .iter()
+            .filter(|m| m.id != 0)
+            .all(|m| m.median_px < 1.0),
+        "{:#?}",
+        report.markers
+    );
+}
+
 /// End to end through the renderer and the detector: a short rendered walk.
 #[test]
 fn rendered_walk_through_the_detector() {

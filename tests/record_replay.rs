@@ -231,7 +231,17 @@ fn truncated_and_corrupt_logs_replay_what_is_intact() {
         n + 4 >= total && n < total,
         "one chunk (about 2 frames) lost of {total}: {v}"
     );
-    assert_eq!(v["identical"], n, "{stderr}");
+    // After the gap the replay's tracker searches whole frames until the live run did too
+    // (docs/RECORDING.md): those frames are not compared, at most `full_search_ms` (200 ms, 20
+    // frames at the 100 fps recorded here) of them; every other frame is identical.
+    let not_in_step = v["not_in_step"].as_u64().unwrap();
+    assert_eq!(v["different"], 0, "{v}\n{stderr}");
+    assert!(not_in_step <= 20, "{v}");
+    assert_eq!(
+        v["identical"].as_u64().unwrap() + not_in_step,
+        n,
+        "{v}\n{stderr}"
+    );
     assert!(stderr.contains("corrupt"), "{stderr}");
 
     // Not a log at all.

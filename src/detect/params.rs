@@ -244,11 +244,9 @@ pub struct DetectorParams {
     /// For markers whose cells are too small for the ruler (under
     /// `refine::RULER_MIN_CELL_PX`), fit a blurred-grid model of the decoded marker to its
     /// pixels (`edge_model`: black and white, blur σ, gamma, edge offset) and undo the offset
-    /// it finds (on by default, with `edge_ruler`): the far markers whose corners a
-    /// gamma-encoded camera puts a third of a pixel inside. Off by default for now: with it on,
-    /// `tests/map_cli.rs` no longer flags a map marker moved by 20 cm (found at the end of
-    /// 2026-12-25, not yet understood); opt in with `[detector] edge_model = true` or
-    /// `--edge-model`.
+    /// it finds (with `edge_ruler`): the far markers whose corners a gamma-encoded camera puts
+    /// a third of a pixel inside. Off by default: it costs half the detection time again;
+    /// opt in with `[detector] edge_model = true` or `--edge-model`.
     /// A recording made before this existed has no such field and replays without it
     /// (`#[serde(default)]` here: off), as it was made.
     #[serde(default)]
