@@ -235,6 +235,8 @@ pub struct TrackingSection {
     /// Refine tracked markers from their predicted corners before searching around them
     /// (default true).
     pub refine_in_place: Option<bool>,
+    /// Undo the edge bias of markers refined in place as the full search does (default true).
+    pub in_place_edge_correction: Option<bool>,
 }
 
 #[derive(Clone, Debug, Default, Deserialize, PartialEq)]
@@ -531,6 +533,9 @@ impl Config {
             shrink_rate: t.shrink_rate.unwrap_or(d.shrink_rate),
             idle_full_search: t.idle_full_search.unwrap_or(d.idle_full_search),
             refine_in_place: t.refine_in_place.unwrap_or(d.refine_in_place),
+            in_place_edge_correction: t
+                .in_place_edge_correction
+                .unwrap_or(d.in_place_edge_correction),
         };
         p.validate().map_err(|e| crate::invalid!("{e}"))?;
         Ok(p)

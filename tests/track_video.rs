@@ -257,6 +257,77 @@ fn tracking_finds_what_the_full_search_finds_and_new_markers_within_the_period()
     );
 }
 
+/// Mean radial offset (px, + outwards) of the reported corners from the exact ones, over the
+/// frames whose search is `only` (all frames when None), and the number of markers.
+fn radial_offset(walk: &Walk, ks: &[usize], outs: &[Out], only: Option<Search>) -> (f64, usize) {
+    let (mut sum, mut n) = (0.0, 0);
+    for (&k, o) in ks.iter().zip(outs) {
+        if only.is_some_and(|s| s != o.search) {
+            continue;
+        }
+        let truth: BTreeMap<u32, [[f64; 2]; 4]> = walk.true_corners(k, 0.0).into_iter().collect();
+        for (id, m) in &o.markers {
+            let Some(t) = truth.get(id) else { continue };
+            let centre = t
+                .iter()
+                .fold([0.0; 2], |a, p| [a[0] + p[0] / 4.0, a[1] + p[1] / 4.0]);
+            for (c, t) in m.corners.iter().zip(t) {
+                let (rx, ry) = (t[0] - centre[0], t[1] - centre[1]);
+                let r = rx.hypot(ry);
+                sum += ((f64::from(c[0]) - t[0]) * rx + (f64::from(c[1]) - t[1]) * ry) / r;
+            }
+            n += 1;
+        }
+    }
+    (sum / (4 * n).max(1) as f64, n)
+}
+
+/// On a gamma-encoded, blurred camera the line refinement puts corners inside the marker and
+/// the edge ruler moves them back; markers refined in place get the same correction, so a
+/// tracked frame sees them where a full search does (without it, 0.2–0.4 px inside: the marker
+/// looks a few per cent farther between full searches).
+#[test]
+fn tracked_corners_on_a_gamma_camera_are_corrected_as_the_full_search() {
+    let mut o = WalkOptions::room(7);
+    (o.width, o.height, o.supersample) = (640, 480, 1);
+    o.gamma = 2.2;
+    o.blur = (1.0, 1.2);
+    let walk = Walk::new(o, Dictionary::predefined("DICT_4X4_50").unwrap());
+    let ks = entering_stretch(&walk, 300, 21);
+    let imgs = render(&walk, &ks);
+    let off = run(&mut pipeline(&walk, TrackParams::off()), &walk, &ks, &imgs);
+    let on = run(
+        &mut pipeline(&walk, TrackParams::default()),
+        &walk,
+        &ks,
+        &imgs,
+    );
+    let raw = TrackParams {
+        in_place_edge_correction: false,
+        ..TrackParams::default()
+    };
+    let uncorrected = run(&mut pipeline(&walk, raw), &walk, &ks, &imgs);
+    let (full, n_full) = radial_offset(&walk, &ks, &off, None);
+    let (tracked, n_tracked) = radial_offset(&walk, &ks, &on, Some(Search::Tracked));
+    let (bare, _) = radial_offset(&walk, &ks, &uncorrected, Some(Search::Tracked));
+    eprintln!(
+        "radial offset: full search {full:+.3} px ({n_full} markers), tracked {tracked:+.3} px \
+         ({n_tracked}), tracked without the correction {bare:+.3} px"
+    );
+    assert!(
+        n_tracked >= n_full / 3,
+        "{n_tracked} tracked markers, {n_full}"
+    );
+    assert!(
+        bare < full - 0.15,
+        "the scene shows the bias: {bare} vs {full}"
+    );
+    assert!(
+        (tracked - full).abs() <= 0.06,
+        "tracked {tracked}, full {full}"
+    );
+}
+
 /// CPU time of the calling thread, ms (the machine is shared: wall time would count others).
 fn thread_cpu_ms() -> f64 {
     let mut ts = libc::timespec {

@@ -232,13 +232,16 @@ impl Detector {
     /// refined corner is within `max_shift_px` of the prediction, and the marker passes the
     /// full search's size and image-border limits; otherwise the caller searches its region.
     /// It skips threshold, border following and the quad fit, which were most of a tracked
-    /// frame after the refinement itself (`tests/track_video.rs`). Timings: decode and refine.
+    /// frame after the refinement itself (`tests/track_video.rs`). With `correct_edges` the
+    /// corners then get the full search's edge-bias correction (ruler, grid fit) from this
+    /// marker's own edges. Timings: decode and refine.
     pub fn refine_tracked(
         &mut self,
         img: ImageView<'_>,
         prev: &Marker,
         predicted: &[[f32; 2]; 4],
         max_shift_px: f32,
+        correct_edges: bool,
     ) -> Option<Marker> {
         let p = &self.params;
         self.timings = StageTimings::default();
@@ -281,13 +284,29 @@ impl Detector {
             .filter(|d| same(d) && d.inverted == before.inverted);
         self.timings.decode += t2.elapsed();
         let after = after?;
-        Some(Marker {
+        let mut marker = Marker {
             id: after.id,
             dict: after.dict,
             corners,
             hamming: after.hamming,
             confidence: after.confidence,
-        })
+        };
+        if correct_edges && p.edge_ruler && p.corner_refinement == CornerRefinement::Lines {
+            // As the full search does, with this marker's own reading only (a full search
+            // falls back on the frame's other markers for markers too small for the ruler).
+            let t3 = Instant::now();
+            let edges = EdgeReading {
+                cells: self.dicts[prev.dict].marker_size + 2 * p.marker_border_bits,
+                inverted: after.inverted,
+                gamma: p.edge_gamma as f32,
+                model: p.edge_model,
+                border: p.marker_border_bits,
+            };
+            let bias = edges.read(img, &mut marker.corners, &self.dicts[prev.dict], after.id);
+            correct_edge_bias(std::slice::from_mut(&mut marker), &[bias]);
+            self.timings.refine += t3.elapsed();
+        }
+        Some(marker)
     }
 
     /// [`Self::detect`], also picturing every stage into `out` (see [`debug`]): same stages,
@@ -479,17 +498,16 @@ impl Detector {
                     }
                 }
                 corners = refine::refine_corners(img, &start, cells, !f.dec.inverted, gamma);
-                bias.refined = ruler;
-                bias.outward = if f.dec.inverted { -1.0 } else { 1.0 };
                 if ruler {
-                    bias.measured = refine::edge_bias(img, &corners, cells, !f.dec.inverted, gamma);
-                }
-                if model && bias.measured.is_none() && !f.dec.inverted {
                     let dict = &dicts[f.dec.dict];
-                    if let Some(c) = small_marker_corners(img, &corners, dict, f.dec.id, border) {
-                        corners = c;
-                        bias.refitted = true;
-                    }
+                    let edges = EdgeReading {
+                        cells,
+                        inverted: f.dec.inverted,
+                        gamma,
+                        model,
+                        border,
+                    };
+                    bias = edges.read(img, &mut corners, dict, f.dec.id);
                 }
             }
             (
@@ -644,6 +662,43 @@ struct Bias {
     /// The corners refitted by the blurred-grid model (cells too small for the ruler): they
     /// replace the refined ones and take no further correction.
     refitted: bool,
+}
+
+/// How to read the edges of one refined marker for [`correct_edge_bias`].
+struct EdgeReading {
+    /// Cells across the marker, border included.
+    cells: usize,
+    inverted: bool,
+    gamma: f32,
+    /// Refit the corners of markers too small for the ruler ([`small_marker_corners`]).
+    model: bool,
+    border: usize,
+}
+
+impl EdgeReading {
+    /// The ruler's reading of the marker, or (too small for it, dark-bordered and `model`) its
+    /// corners refitted by the blurred-grid model in place.
+    fn read(
+        &self,
+        img: ImageView<'_>,
+        corners: &mut [[f32; 2]; 4],
+        dict: &Dictionary,
+        id: u32,
+    ) -> Bias {
+        let mut bias = Bias {
+            refined: true,
+            outward: if self.inverted { -1.0 } else { 1.0 },
+            measured: refine::edge_bias(img, corners, self.cells, !self.inverted, self.gamma),
+            refitted: false,
+        };
+        if self.model && bias.measured.is_none() && !self.inverted {
+            if let Some(c) = small_marker_corners(img, corners, dict, id, self.border) {
+                *corners = c;
+                bias.refitted = true;
+            }
+        }
+        bias
+    }
 }
 
 /// The corners of a dark-bordered marker too small for the ruler, from the blurred-grid model

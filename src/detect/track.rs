@@ -73,6 +73,13 @@ pub struct TrackParams {
     /// existed, replays with false, as it was made).
     #[serde(default)]
     pub refine_in_place: bool,
+    /// Undo the edge bias of markers refined in place as the full search does (the edge ruler
+    /// and, when on, the grid fit: `DetectorParams::edge_ruler`, `edge_model`), so that a
+    /// gamma-encoded camera's tracked frames do not see markers a third of a pixel smaller than
+    /// its full searches (true in a live run; a recording made before it existed replays with
+    /// false, as it was made).
+    #[serde(default)]
+    pub in_place_edge_correction: bool,
 }
 
 impl Default for TrackParams {
@@ -84,6 +91,7 @@ impl Default for TrackParams {
             shrink_rate: 0.0,
             idle_full_search: true,
             refine_in_place: true,
+            in_place_edge_correction: true,
         }
     }
 }
@@ -287,7 +295,8 @@ impl Tracker {
             let (dx, dy) = (v[0] * dt, v[1] * dt);
             if self.params.refine_in_place {
                 let predicted = m.corners.map(|c| [c[0] + dx, c[1] + dy]);
-                let found = det.refine_tracked(img, m, &predicted, IN_PLACE_MAX_SHIFT_PX);
+                let correct = self.params.in_place_edge_correction;
+                let found = det.refine_tracked(img, m, &predicted, IN_PLACE_MAX_SHIFT_PX, correct);
                 add(&mut self.timings, det.timings());
                 if let Some(found) = found {
                     self.out.push(found);
@@ -503,8 +512,9 @@ mod tests {
             r#"{"enabled":true,"full_search_ms":200.0,"margin_rate":0.5,"shrink_rate":0.0,"idle_full_search":true}"#,
         )
         .unwrap();
-        assert!(old.enabled && !old.refine_in_place);
+        assert!(old.enabled && !old.refine_in_place && !old.in_place_edge_correction);
         assert!(TrackParams::default().refine_in_place);
+        assert!(TrackParams::default().in_place_edge_correction);
         let back: TrackParams =
             serde_json::from_str(&serde_json::to_string(&TrackParams::default()).unwrap()).unwrap();
         assert_eq!(back, TrackParams::default());
