@@ -107,7 +107,8 @@ const fn phi_table() -> [[f32; 2]; PHI_STEPS + 1] {
     t
 }
 
-/// Φ(z) and its density φ(z).
+/// Φ(z) and its density φ(z) (the f64 reference's; the fit reads [`phi32`]).
+#[cfg(test)]
 #[inline]
 fn phi(z: f64) -> (f64, f64) {
     if z <= -PHI_RANGE {
@@ -186,17 +187,303 @@ fn grid_to_image(q: &[[f32; 2]; 4], k: f64) -> Option<Matrix3<f64>> {
     Some(unit * Matrix3::new(1.0 / k, 0.0, 0.0, 0.0, 1.0 / k, 0.0, 0.0, 0.0, 1.0))
 }
 
-/// One pixel: its cell coordinates and stored value.
+/// One pixel: its cell coordinates, the bilinear weights of the four corners at them (what a
+/// corner's move moves this pixel by, fixed while the fit runs) and its stored value.
 #[derive(Clone, Copy, Default)]
 struct Sample {
     u: f32,
     v: f32,
+    w: [f32; 4],
     value: f32,
 }
 
-/// Per-axis quantities of the model at one coordinate: the fraction of the blur kernel in each
+impl Sample {
+    fn new(u: f32, v: f32, value: f32, k: usize) -> Self {
+        let (x, y) = (u / k as f32, v / k as f32);
+        Sample {
+            u,
+            v,
+            w: [(1.0 - x) * (1.0 - y), x * (1.0 - y), x * y, (1.0 - x) * y],
+            value,
+        }
+    }
+}
+
+/// Φ(z) and φ(z) in f32, from the same table as the reference's [`phi`].
+#[inline(always)]
+fn phi32(z: f32) -> (f32, f32) {
+    let t = (z + PHI_RANGE as f32) * (PHI_STEPS as f32 / (2.0 * PHI_RANGE as f32));
+    // `!(t > 0)` also takes NaN (a degenerate step) to the flat tail, without a panic.
+    if !(t > 0.0) {
+        return (0.0, 0.0);
+    }
+    if t >= PHI_STEPS as f32 {
+        return (1.0, 0.0);
+    }
+    let i = (t as usize).min(PHI_STEPS - 1);
+    let f = t - i as f32;
+    let ([c0, p0], [c1, p1]) = (PHI[i], PHI[i + 1]);
+    (c0 + f * (c1 - c0), p0 + f * (p1 - p0))
+}
+
+/// The marker's cells as the hot loop reads them: 1 for black, 0 for white (multiplied, not
+/// branched on: the cells' colours are what a branch predictor cannot guess), and their
+/// summed-area table, which tells in four reads whether the cells within reach of a pixel's
+/// kernel are all of one colour.
+struct Grid {
+    black: [f32; MAX_GRID * MAX_GRID],
+    /// `sat[r·(k+1) + c]`: black cells in rows `< r`, columns `< c`.
+    sat: [u8; (MAX_GRID + 1) * (MAX_GRID + 1)],
+    k: usize,
+}
+
+impl Grid {
+    fn new(black: &[bool], k: usize) -> Self {
+        let mut g = Grid {
+            black: [0.0; MAX_GRID * MAX_GRID],
+            sat: [0; (MAX_GRID + 1) * (MAX_GRID + 1)],
+            k,
+        };
+        let k1 = k + 1;
+        for r in 0..k {
+            for c in 0..k {
+                let b = black[r * k + c];
+                g.black[r * k + c] = if b { 1.0 } else { 0.0 };
+                g.sat[(r + 1) * k1 + c + 1] =
+                    g.sat[r * k1 + c + 1] + g.sat[(r + 1) * k1 + c] - g.sat[r * k1 + c] + b as u8;
+            }
+        }
+        g
+    }
+
+    /// Black cells in rows `r0..r1`, columns `c0..c1` (all ≤ k).
+    #[inline(always)]
+    fn count(&self, r0: usize, r1: usize, c0: usize, c1: usize) -> i32 {
+        let k1 = self.k + 1;
+        let s = |r: usize, c: usize| self.sat[(r * k1 + c).min(self.sat.len() - 1)] as i32;
+        s(r1, c1) - s(r0, c1) - s(r1, c0) + s(r0, c0)
+    }
+}
+
+/// The grid lines `lo..=hi` (cells `lo..hi`) within reach of the kernel at `t` (cells), and
+/// whether the kernel stays inside the grid (no part of it on the white quiet zone).
+#[inline(always)]
+fn window(t: f32, reach: f32, k: usize) -> (usize, usize, bool) {
+    let kf = k as f32;
+    let (a, b) = ((t - reach).floor(), (t + reach).ceil());
+    // `as usize` saturates (NaN to 0): never out of 0..=k.
+    let lo = (a.clamp(0.0, kf) as usize).min(k);
+    let hi = (b.clamp(0.0, kf) as usize).min(k);
+    (lo, hi, a >= 0.0 && b <= kf)
+}
+
+/// The kernel's fractions over the cells `lo..hi` along one axis at `t`: `f` in each cell,
+/// and the unscaled differences of φ·z (`fs`, times −1/σ the derivative by σ) and of φ (`fp`,
+/// times 1/s the derivative by `t`); the scale factors are applied once per pixel instead.
+#[inline(always)]
+fn axis32(
+    t: f32,
+    lo: usize,
+    hi: usize,
+    inv_s: f32,
+    f: &mut [f32; MAX_GRID],
+    fs: &mut [f32; MAX_GRID],
+    fp: &mut [f32; MAX_GRID],
+) {
+    let z = (t - lo as f32) * inv_s;
+    let (mut c0, mut p0) = phi32(z);
+    let mut pz0 = p0 * z;
+    for j in lo + 1..=hi.min(MAX_GRID) {
+        let z = (t - j as f32) * inv_s;
+        let (c1, p1) = phi32(z);
+        let pz1 = p1 * z;
+        f[j - 1] = c0 - c1;
+        fs[j - 1] = pz0 - pz1;
+        fp[j - 1] = p0 - p1;
+        (c0, p0, pz0) = (c1, p1, pz1);
+    }
+}
+
+/// What one pixel's kernel covers: cells of one colour only (the model is flat there: the
+/// value is the black or white level, and it depends on nothing else), or both.
+enum Covered {
+    Flat { black: bool },
+    Edge,
+}
+
+/// The model at one parameter vector in f32, with what every pixel shares worked out once:
+/// the fit's hot loop. f32 is ample: values are good to ~10⁻⁵ grey levels and positions to
+/// ~10⁻⁶ cell, against noise of grey levels and corner errors of 10⁻² px; the normal equations
+/// are solved in f64 (see [`fit_samples`]). The f64 [`Model`] is its reference (tests).
+struct Fast {
+    e: [f32; 8],
+    /// Blur in cells along x and y (its inverse), and the kernel's reach (4 s: beyond it Φ is
+    /// within 3·10⁻⁵ of 0 or 1).
+    inv_s: [f32; 2],
+    reach: [f32; 2],
+    inv_sigma: f32,
+    vb: f32,
+    vw: f32,
+    /// ℓ_b = (v_b/v_w)^γ, ln(v_b/v_w), 1/γ, v_w/v_b.
+    lb: f32,
+    ln_ratio: f32,
+    inv_g: f32,
+    vw_over_vb: f32,
+}
+
+impl Fast {
+    fn new(p: &Params, cell: [f64; 2]) -> Self {
+        let ln_ratio = (p[0] / p[1]).ln();
+        let s = [p[2] / cell[0], p[2] / cell[1]];
+        Fast {
+            e: std::array::from_fn(|i| p[4 + i] as f32),
+            inv_s: [(1.0 / s[0]) as f32, (1.0 / s[1]) as f32],
+            reach: [(4.0 * s[0]) as f32, (4.0 * s[1]) as f32],
+            inv_sigma: (1.0 / p[2]) as f32,
+            vb: p[0] as f32,
+            vw: p[1] as f32,
+            lb: (p[3] * ln_ratio).exp() as f32,
+            ln_ratio: ln_ratio as f32,
+            inv_g: (1.0 / p[3]) as f32,
+            vw_over_vb: (p[1] / p[0]) as f32,
+        }
+    }
+
+    /// The model's value at one sample and its derivatives by the parameters (as the
+    /// reference's [`Model::predict`]; on a flat pixel only the value, its derivatives being
+    /// 1 by its own level and 0 by everything else).
+    #[inline(always)]
+    fn predict(&self, grid: &Grid, s: &Sample, g: &mut [f32; NP]) -> (f32, Covered) {
+        let (e, w, k) = (&self.e, &s.w, grid.k);
+        // The true grid's corners are the given ones moved by e_i (cell units): see
+        // `Model::predict`.
+        let a = s.u - (w[0] * e[0] + w[1] * e[2] + w[2] * e[4] + w[3] * e[6]);
+        let b = s.v - (w[0] * e[1] + w[1] * e[3] + w[2] * e[5] + w[3] * e[7]);
+        let (lx, hx, in_x) = window(a, self.reach[0], k);
+        let (ly, hy, in_y) = window(b, self.reach[1], k);
+        let blacks = grid.count(ly, hy, lx, hx);
+        if blacks == 0 {
+            return (self.vw, Covered::Flat { black: false });
+        }
+        if in_x && in_y && blacks as usize == (hy - ly) * (hx - lx) {
+            return (self.vb, Covered::Flat { black: true });
+        }
+        let (mut fx, mut fxs, mut fxp) = ([0f32; MAX_GRID], [0f32; MAX_GRID], [0f32; MAX_GRID]);
+        let (mut fy, mut fys, mut fyp) = ([0f32; MAX_GRID], [0f32; MAX_GRID], [0f32; MAX_GRID]);
+        axis32(a, lx, hx, self.inv_s[0], &mut fx, &mut fxs, &mut fxp);
+        axis32(b, ly, hy, self.inv_s[1], &mut fy, &mut fys, &mut fyp);
+        // Black coverage B = Σ_rows fy·(Σ_cols black·fx) and its (unscaled) derivatives.
+        let (mut cov, mut cov_s, mut cov_a, mut cov_b) = (0f32, 0f32, 0f32, 0f32);
+        for r in ly..hy {
+            let row = &grid.black[r * k..r * k + k];
+            let (mut sum, mut sum_s, mut sum_a) = (0f32, 0f32, 0f32);
+            for c in lx..hx {
+                let bl = row[c];
+                sum += bl * fx[c];
+                sum_s += bl * fxs[c];
+                sum_a += bl * fxp[c];
+            }
+            cov += fy[r] * sum;
+            cov_s += fys[r] * sum + fy[r] * sum_s;
+            cov_a += fy[r] * sum_a;
+            cov_b += fyp[r] * sum;
+        }
+        let cov_s = -cov_s * self.inv_sigma;
+        let cov_a = cov_a * self.inv_s[0];
+        let cov_b = cov_b * self.inv_s[1];
+        let wf = (1.0 - cov).clamp(0.0, 1.0);
+        let (lb, inv_g, vw) = (self.lb, self.inv_g, self.vw);
+        let l = (lb + (1.0 - lb) * wf).max(1e-12);
+        let inv_l = 1.0 / l;
+        let ln_l = l.ln();
+        let l_pow = (ln_l * inv_g).exp();
+        let value = vw * l_pow;
+        let l_pow_m1 = l_pow * inv_l;
+        // ∂v/∂W, and W = 1 − B.
+        let g_w = vw * inv_g * l_pow_m1 * (1.0 - lb);
+        let dark = (1.0 - wf) * lb;
+        g[0] = l_pow_m1 * dark * self.vw_over_vb;
+        g[1] = l_pow - l_pow_m1 * dark;
+        g[2] = -g_w * cov_s;
+        g[3] = value * (dark * self.ln_ratio * inv_g * inv_l - ln_l * inv_g * inv_g);
+        let (ga, gb) = (g_w * cov_a, g_w * cov_b);
+        for i in 0..4 {
+            g[4 + 2 * i] = ga * w[i];
+            g[5 + 2 * i] = gb * w[i];
+        }
+        (value, Covered::Edge)
+    }
+}
+
+/// The weighted normal equations of one pass (full JᵀWJ: a fixed 12 × 12 the compiler
+/// vectorises, where the triangle's rows of unequal length would not be) and the robust cost.
+#[derive(Clone, Copy)]
+struct Normal {
+    jtj: [[f32; NP]; NP],
+    jtr: [f32; NP],
+    cost: f64,
+}
+
+crate::cpu::multiversion! {
+    /// One pass over every `stride`-th sample at the model `m`: the robust cost (Huber at
+    /// `huber` grey levels) and the weighted normal equations. `residuals`, when given,
+    /// receives each sample's |residual|.
+    fn pass(
+        samples: &[Sample],
+        stride: usize,
+        grid: &Grid,
+        m: &Fast,
+        huber: f32,
+        residuals: Option<&mut [f32]>,
+    ) -> Normal {
+        let mut out = Normal {
+            jtj: [[0.0; NP]; NP],
+            jtr: [0.0; NP],
+            cost: 0.0,
+        };
+        let mut g = [0f32; NP];
+        let mut residuals = residuals;
+        for (i, s) in samples.iter().step_by(stride.max(1)).enumerate() {
+            let (value, covered) = m.predict(grid, s, &mut g);
+            let r = s.value - value;
+            let a = r.abs();
+            if let Some(res) = residuals.as_deref_mut() {
+                if let Some(o) = res.get_mut(i) {
+                    *o = a;
+                }
+            }
+            let wt = if a <= huber {
+                out.cost += (0.5 * r * r) as f64;
+                1.0
+            } else {
+                out.cost += (huber * (a - 0.5 * huber)) as f64;
+                huber / a
+            };
+            match covered {
+                Covered::Flat { black } => {
+                    let j = if black { 0 } else { 1 };
+                    out.jtj[j][j] += wt;
+                    out.jtr[j] += wt * r;
+                }
+                Covered::Edge => {
+                    for (row, (jr, &gi)) in out.jtj.iter_mut().zip(out.jtr.iter_mut().zip(&g)) {
+                        let wg = wt * gi;
+                        *jr += wg * r;
+                        for (o, &gj) in row.iter_mut().zip(&g) {
+                            *o += wg * gj;
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// The f64 scalar reference of [`Fast`] (tests): per-axis quantities of the model at one coordinate: the fraction of the blur kernel in each
 /// cell column (row) and its derivatives by σ and by the coordinate, for the cells `lo..hi`
 /// (the others hold nothing of it).
+#[cfg(test)]
 struct Axis {
     lo: usize,
     hi: usize,
@@ -205,6 +492,7 @@ struct Axis {
     f_pos: [f64; MAX_GRID],
 }
 
+#[cfg(test)]
 impl Axis {
     /// `t` the coordinate in the true grid (cells), `s` the blur (cells), `sigma` (px).
     fn at(t: f64, k: usize, s: f64, sigma: f64) -> Axis {
@@ -239,7 +527,9 @@ impl Axis {
     }
 }
 
-/// The model at one parameter vector, with what every pixel shares worked out once.
+/// The model at one parameter vector in f64, with what every pixel shares worked out once:
+/// the scalar reference of [`Fast`] (tests).
+#[cfg(test)]
 struct Model {
     p: Params,
     /// 1 for a black cell, 0 for a white one (row-major, k × k): multiplied, not branched on,
@@ -254,6 +544,7 @@ struct Model {
     inv_g: f64,
 }
 
+#[cfg(test)]
 impl Model {
     fn new(p: &Params, black: &[bool], k: usize, cell: [f64; 2]) -> Self {
         let ln_ratio = (p[0] / p[1]).ln();
@@ -412,11 +703,7 @@ pub fn fit_grid(
                 if n == MAX_SAMPLES {
                     return None;
                 }
-                samples[n] = Sample {
-                    u: u as f32,
-                    v: v as f32,
-                    value: value as f32,
-                };
+                samples[n] = Sample::new(u as f32, v as f32, value as f32, k);
                 n += 1;
             }
         }
@@ -454,69 +741,108 @@ pub fn fit_grid(
     })
 }
 
-/// Upper-triangle entries of the NP × NP normal matrix.
-const NT: usize = NP * (NP + 1) / 2;
+/// The normal equations in f64 for the solve (JᵀWJ, JᵀWr).
+fn normal64(n: &Normal) -> (SMatrix<f64, NP, NP>, SVector<f64, NP>) {
+    (
+        SMatrix::<f64, NP, NP>::from_fn(|i, j| n.jtj[i][j] as f64),
+        SVector::<f64, NP>::from_fn(|i, _| n.jtr[i] as f64),
+    )
+}
 
-/// One pass over the samples at `p`: the robust cost (Huber at `huber` grey levels) and the
-/// weighted normal equations (upper triangle of JᵀWJ, and JᵀWr).
-/// `residuals` receives each sample's |residual|.
-fn pass(
+/// Samples (about) that the first, coarse descent reads: enough for the twelve parameters to
+/// come within the fine descent's reach; see [`fit_samples`].
+const COARSE_SAMPLES: usize = 160;
+/// Most samples the coarse descent skips between two it reads.
+const MAX_STRIDE: usize = 4;
+/// The coarse descent ends at steps moving no corner by more than this (cells): the coarse
+/// optimum differs from the full one by the noise of a quarter of the samples (~0.01 cell).
+const COARSE_CELLS: f64 = 1e-2;
+/// The largest step (blur σ in px, γ) taken without evaluating it, with a corner move under the
+/// convergence threshold (see [`descend`]).
+const FREE_STEP: f64 = 0.05;
+
+/// Where a descent is: parameters, the normal equations and robust cost there, the damping.
+struct State {
+    p: Params,
+    normal: Normal,
+    lambda: f64,
+}
+
+/// Gauss–Newton with Levenberg damping on every `stride`-th sample from `st`, until a step
+/// moves no corner by more than `tol` cells. A step that small, undamped (λ ≤ 10⁻²) and
+/// moving σ and γ little, is taken without a pass to evaluate it: it is within the model's
+/// linear reach, where it cannot raise the cost (the pass would have found the same, one pass
+/// later). Each pass evaluates the cost and the normal equations at a trial step together:
+/// accepted, they are the next step's; rejected, the damping grows and the last accepted ones
+/// are solved again. False if it did not converge.
+#[allow(clippy::too_many_arguments)]
+fn descend(
     samples: &[Sample],
-    p: &Params,
-    black: &[bool],
-    k: usize,
+    stride: usize,
+    grid: &Grid,
     cell: [f64; 2],
-    huber: f64,
-    residuals: &mut [f32],
-) -> (f64, [f64; NT], [f64; NP]) {
-    let mut jtj = [0.0; NT];
-    let mut jtr = [0.0; NP];
-    let mut cost = 0.0;
-    let mut g = [0.0; NP];
-    let model = Model::new(p, black, k, cell);
-    for (s, res) in samples.iter().zip(residuals.iter_mut()) {
-        let r = s.value as f64 - model.predict(s, Some(&mut g));
-        *res = r.abs() as f32;
-        let a = r.abs();
-        let w = if a <= huber {
-            cost += 0.5 * r * r;
-            1.0
-        } else {
-            cost += huber * (a - 0.5 * huber);
-            huber / a
-        };
-        let mut t = 0;
+    huber: f32,
+    st: &mut State,
+    tol: f64,
+) -> bool {
+    for _ in 0..MAX_ITERATIONS {
+        let (mut a, b) = normal64(&st.normal);
         for i in 0..NP {
-            let wg = w * g[i];
-            jtr[i] += wg * r;
-            for gj in &g[i..] {
-                jtj[t] += wg * gj;
-                t += 1;
+            a[(i, i)] = a[(i, i)] * (1.0 + st.lambda) + 1e-9;
+        }
+        let Some(step) = a.cholesky().map(|c| c.solve(&b)) else {
+            st.lambda *= 10.0;
+            if st.lambda > 1e4 {
+                return false;
+            }
+            continue;
+        };
+        let mut q = st.p;
+        for i in 0..NP {
+            q[i] += step[i];
+        }
+        q[0] = q[0].max(0.5);
+        q[1] = q[1].max(q[0] + 1.0);
+        q[2] = q[2].clamp(0.1, 4.0);
+        q[3] = q[3].clamp(0.4, 5.0);
+        let moved = (4..NP).map(|i| step[i].abs()).fold(0.0, f64::max);
+        if !moved.is_finite() {
+            return false;
+        }
+        if moved < tol
+            && st.lambda <= 1e-2
+            && (q[2] - st.p[2]).abs() < FREE_STEP
+            && (q[3] - st.p[3]).abs() < FREE_STEP
+        {
+            st.p = q;
+            return true;
+        }
+        let n = pass(samples, stride, grid, &Fast::new(&q, cell), huber, None);
+        if n.cost <= st.normal.cost {
+            st.p = q;
+            st.normal = n;
+            st.lambda = (st.lambda * 0.3).max(1e-7);
+            if moved < tol {
+                return true;
+            }
+        } else {
+            st.lambda *= 10.0;
+            if st.lambda > 1e4 {
+                // No step downhill: at the minimum, as far as the damping can tell.
+                return true;
             }
         }
     }
-    (cost, jtj, jtr)
+    false
 }
 
-/// The full matrix from its upper triangle.
-fn full(t: &[f64; NT]) -> SMatrix<f64, NP, NP> {
-    let mut m = SMatrix::<f64, NP, NP>::zeros();
-    let mut n = 0;
-    for i in 0..NP {
-        for j in i..NP {
-            m[(i, j)] = t[n];
-            m[(j, i)] = t[n];
-            n += 1;
-        }
-    }
-    m
-}
-
-/// Gauss–Newton with Levenberg damping on the samples; Huber weights from the second pass on.
-/// Each pass evaluates the cost and the normal equations at a trial step together: accepted,
-/// they are the next step's; rejected, the damping grows and the last accepted ones are
-/// solved again. Returns the parameters, the largest standard error of a corner move (cells)
-/// and the RMS residual, if the fit converged to a plausible picture.
+/// Fit the model to the samples: a Huber threshold from the residuals at the start, a coarse
+/// descent on every few samples (about [`COARSE_SAMPLES`]), then a fine one on all from
+/// there, which takes one or two steps. Returns the parameters, the largest standard error of
+/// a corner move (cells) and the RMS residual, if the fit converged to a plausible picture.
+///
+/// Why two descents: the first steps from the start only need to point the right way, and
+/// a quarter of the samples tell them as well as all; only the last steps need every sample.
 fn fit_samples(
     samples: &[Sample],
     black: &[bool],
@@ -555,74 +881,58 @@ fn fit_samples(
     if p[1] - p[0] < 20.0 {
         return None;
     }
+    let grid = Grid::new(black, k);
+    let stride = (samples.len() / COARSE_SAMPLES).clamp(1, MAX_STRIDE);
+    let m = samples.len().div_ceil(stride);
     // The first pass without weights; its residuals set the Huber threshold (2 × 1.4826 ×
-    // their median, at least 2 grey levels), and its cost is re-counted with it.
+    // their median, at least 2 grey levels), and its cost is counted with it.
     let mut res = [0f32; MAX_SAMPLES];
-    let res = &mut res[..samples.len()];
-    let (_, mut jtj, mut jtr) = pass(samples, &p, black, k, cell, f64::INFINITY, res);
+    let res = &mut res[..m.min(MAX_SAMPLES)];
+    let first = pass(
+        samples,
+        stride,
+        &grid,
+        &Fast::new(&p, cell),
+        f32::INFINITY,
+        Some(&mut *res),
+    );
+    if res.is_empty() {
+        return None;
+    }
     let huber = {
         let mid = res.len() / 2;
         let (_, med, _) = res.select_nth_unstable_by(mid, f32::total_cmp);
-        2.0 * (1.4826 * *med as f64).max(1.0)
+        2.0 * (1.4826 * *med).max(1.0)
     };
-    let model = Model::new(&p, black, k, cell);
-    let mut current: f64 = samples
+    let cost = res
         .iter()
-        .map(|s| {
-            let r = (s.value as f64 - model.predict(s, None)).abs();
+        .map(|&r| {
             if r <= huber {
-                0.5 * r * r
+                0.5 * r as f64 * r as f64
             } else {
-                huber * (r - 0.5 * huber)
+                (huber * (r - 0.5 * huber)) as f64
             }
         })
         .sum();
-    let mut lambda = 1e-3;
-    let mut converged = false;
-    for _ in 0..MAX_ITERATIONS {
-        let mut a = full(&jtj);
-        for i in 0..NP {
-            a[(i, i)] = a[(i, i)] * (1.0 + lambda) + 1e-9;
+    let mut st = State {
+        p,
+        normal: Normal { cost, ..first },
+        lambda: 1e-3,
+    };
+    if stride > 1 {
+        if !descend(samples, stride, &grid, cell, huber, &mut st, COARSE_CELLS) {
+            return None;
         }
-        let Some(step) = a
-            .cholesky()
-            .map(|c| c.solve(&SVector::<f64, NP>::from(jtr)))
-        else {
-            lambda *= 10.0;
-            continue;
-        };
-        let mut q = p;
-        for i in 0..NP {
-            q[i] += step[i];
-        }
-        q[0] = q[0].max(0.5);
-        q[1] = q[1].max(q[0] + 1.0);
-        q[2] = q[2].clamp(0.1, 4.0);
-        q[3] = q[3].clamp(0.4, 5.0);
-        let (c, qj, qr) = pass(samples, &q, black, k, cell, huber, res);
-        if c <= current {
-            let moved = (4..NP).map(|i| step[i].abs()).fold(0.0, f64::max);
-            p = q;
-            (current, jtj, jtr) = (c, qj, qr);
-            lambda = (lambda * 0.3).max(1e-7);
-            if moved < CONVERGED_CELLS {
-                converged = true;
-                break;
-            }
-        } else {
-            lambda *= 10.0;
-            if lambda > 1e4 {
-                // No step downhill: at the minimum, as far as the damping can tell.
-                converged = true;
-                break;
-            }
-        }
+        st.normal = pass(samples, 1, &grid, &Fast::new(&st.p, cell), huber, None);
+        st.lambda = st.lambda.min(1e-3);
     }
-    if !converged {
+    if !descend(samples, 1, &grid, cell, huber, &mut st, CONVERGED_CELLS) {
         return None;
     }
-    let robust = 2.0 * current / (n - NP as f64).max(1.0); // Huber cost ≈ ½ r² per sample
-    let cov = full(&jtj).try_inverse()?;
+    let p = st.p;
+    // Huber cost ≈ ½ r² per sample.
+    let robust = 2.0 * st.normal.cost / (n - NP as f64).max(1.0);
+    let cov = normal64(&st.normal).0.try_inverse()?;
     let corner_se = (4..NP)
         .map(|i| cov[(i, i)].max(0.0))
         .fold(0.0, f64::max)
@@ -674,7 +984,7 @@ mod tests {
         ];
         let cell = [3.2, 3.5];
         for (u, v) in [(-0.4, 2.3), (0.2, 0.7), (3.1, 5.9), (2.5, 2.5), (6.3, 1.1)] {
-            let s = Sample { u, v, value: 0.0 };
+            let s = Sample::new(u, v, 0.0, k);
             let mut g = [0.0; NP];
             Model::new(&p, &black, k, cell).predict(&s, Some(&mut g));
             for i in 0..NP {
@@ -698,6 +1008,70 @@ mod tests {
         }
     }
 
+    /// The f32 model of the fit's passes ([`Fast`]) agrees with the f64 reference ([`Model`])
+    /// in value and derivatives, on the pixels whose kernel sees both colours and on the flat
+    /// ones it short-cuts (where the reference's own truncation of the kernel at 4 s is what
+    /// differs: up to a few tenths of a grey level on the steep dark side of a high gamma).
+    #[test]
+    fn fast_model_matches_the_reference() {
+        let mut rng = crate::rng::SplitMix64::new(11);
+        let mut uni = |a: f64, b: f64| rng.range(a, b);
+        let (mut flat, mut edge) = (0, 0);
+        for (code, n) in [(0b1011_0010_1100_0101u64, 4), (0x1_2345_6789_u64, 6)] {
+            let (black, k) = black_cells(code, n, 1).unwrap();
+            let grid = Grid::new(&black[..k * k], k);
+            for _ in 0..20 {
+                let mut p: Params = [0.0; NP];
+                p[0] = uni(20.0, 40.0);
+                p[1] = uni(180.0, 240.0);
+                p[2] = uni(0.4, 1.5);
+                p[3] = uni(1.0, 2.6);
+                for e in &mut p[4..] {
+                    *e = uni(-0.3, 0.3);
+                }
+                let cell = [uni(2.5, 4.0), uni(2.5, 4.0)];
+                let (reference, fast) = (Model::new(&p, &black, k, cell), Fast::new(&p, cell));
+                let mut pts = Vec::new();
+                for _ in 0..200 {
+                    let (u, v) = (uni(-0.75, k as f64 + 0.75), uni(-0.75, k as f64 + 0.75));
+                    let s = Sample::new(u as f32, v as f32, 0.0, k);
+                    let mut gr = [0.0; NP];
+                    let vr = reference.predict(&s, Some(&mut gr));
+                    let mut gf = [0f32; NP];
+                    let (vf, covered) = fast.predict(&grid, &s, &mut gf);
+                    match covered {
+                        Covered::Flat { black } => {
+                            flat += 1;
+                            gf = [0.0; NP];
+                            gf[if black { 0 } else { 1 }] = 1.0;
+                            let tol = if black { 0.5 } else { 1e-3 };
+                            assert!((vf as f64 - vr).abs() < tol, "flat ({u}, {v}): {vf} vs {vr}");
+                        }
+                        Covered::Edge => {
+                            edge += 1;
+                            assert!((vf as f64 - vr).abs() < 0.01, "({u}, {v}): {vf} vs {vr}");
+                        }
+                    }
+                    pts.push((gr, gf));
+                }
+                // Per parameter, within 10⁻³ of its own value and of its largest size here.
+                for i in 0..NP {
+                    let scale = pts.iter().map(|(gr, _)| gr[i].abs()).fold(0.0, f64::max);
+                    for (gr, gf) in &pts {
+                        let d = (gf[i] as f64 - gr[i]).abs();
+                        assert!(
+                            d <= 1e-3 * (gr[i].abs() + scale),
+                            "param {i}: {} vs {} (scale {scale})",
+                            gf[i],
+                            gr[i]
+                        );
+                    }
+                }
+            }
+        }
+        assert!(flat > 100 && edge > 1000, "flat {flat}, edge {edge}");
+    }
+
     /// Samples drawn from the model itself (a 21 px marker, γ 2.2, σ 1 px, its corners moved
     /// by up to 0.2 cell from the given ones) give back its parameters.
     #[test]
@@ -716,11 +1090,7 @@ mod tests {
         while y < side + m {
             let mut x = -m + 0.1;
             while x < side + m {
-                let mut s = Sample {
-                    u: (x / c) as f32,
-                    v: (y / c) as f32,
-                    value: 0.0,
-                };
+                let mut s = Sample::new((x / c) as f32, (y / c) as f32, 0.0, k);
                 s.value = (Model::new(&truth, &black, k, cell).predict(&s, None)
                     + rng.normal() * 2.0) as f32;
                 samples.push(s);
