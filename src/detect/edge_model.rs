@@ -212,14 +212,11 @@ impl Sample {
 /// Φ(z) and φ(z) in f32, from the same table as the reference's [`phi`].
 #[inline(always)]
 fn phi32(z: f32) -> (f32, f32) {
-    let t = (z + PHI_RANGE as f32) * (PHI_STEPS as f32 / (2.0 * PHI_RANGE as f32));
-    // `!(t > 0)` also takes NaN (a degenerate step) to the flat tail, without a panic.
-    if !(t > 0.0) {
-        return (0.0, 0.0);
-    }
-    if t >= PHI_STEPS as f32 {
-        return (1.0, 0.0);
-    }
+    // Clamped, not branched on: the ends of the table are within 2·10⁻⁶ of the tails' 0 and 1,
+    // and lines beyond ±5 s are common enough (a cell and its kernel's reach) to mispredict.
+    // A NaN (a degenerate step) reads entry 0 and stays NaN: its cost is then never accepted.
+    let t = ((z + PHI_RANGE as f32) * (PHI_STEPS as f32 / (2.0 * PHI_RANGE as f32)))
+        .clamp(0.0, PHI_STEPS as f32 - 1e-3);
     let i = (t as usize).min(PHI_STEPS - 1);
     let f = t - i as f32;
     let ([c0, p0], [c1, p1]) = (PHI[i], PHI[i + 1]);
@@ -749,14 +746,20 @@ fn normal64(n: &Normal) -> (SMatrix<f64, NP, NP>, SVector<f64, NP>) {
     )
 }
 
-/// Samples (about) that the first, coarse descent reads: enough for the twelve parameters to
-/// come within the fine descent's reach; see [`fit_samples`].
-const COARSE_SAMPLES: usize = 160;
+/// Samples (at least) that the first, coarse descent reads: enough for the twelve parameters
+/// to come within a step of the full optimum; see [`fit_samples`].
+const COARSE_SAMPLES: usize = 60;
+/// The fine descent's first step from the coarse optimum is taken without evaluating it when
+/// it moves no corner by more than this (cells): that step only corrects the coarse subset's
+/// noise, well within the model's linear reach (its second-order error is ~δ²/(σ/cell), under
+/// 0.01 cell); see [`descend`].
+const FINE_FREE_CELLS: f64 = 0.05;
 /// Most samples the coarse descent skips between two it reads.
 const MAX_STRIDE: usize = 4;
-/// The coarse descent ends at steps moving no corner by more than this (cells): the coarse
-/// optimum differs from the full one by the noise of a quarter of the samples (~0.01 cell).
-const COARSE_CELLS: f64 = 1e-2;
+/// The coarse descent ends at steps moving no corner by more than this (cells): its optimum
+/// differs from the full one by the noise of its subset anyway (a few hundredths of a cell),
+/// which the fine descent corrects.
+const COARSE_CELLS: f64 = 3e-2;
 /// The largest step (blur σ in px, γ) taken without evaluating it, with a corner move under the
 /// convergence threshold (see [`descend`]).
 const FREE_STEP: f64 = 0.05;
@@ -769,10 +772,10 @@ struct State {
 }
 
 /// Gauss–Newton with Levenberg damping on every `stride`-th sample from `st`, until a step
-/// moves no corner by more than `tol` cells. A step that small, undamped (λ ≤ 10⁻²) and
-/// moving σ and γ little, is taken without a pass to evaluate it: it is within the model's
-/// linear reach, where it cannot raise the cost (the pass would have found the same, one pass
-/// later). Each pass evaluates the cost and the normal equations at a trial step together:
+/// moves no corner by more than `tol` cells. A step moving no corner by more than `free_tol`,
+/// undamped (λ ≤ 10⁻²) and moving σ and γ little, is taken without a pass to evaluate it and
+/// ends the descent: it is within the model's linear reach, where it does not raise the cost
+/// (the pass would only have confirmed it, at the cost of a pass over all samples). Each pass evaluates the cost and the normal equations at a trial step together:
 /// accepted, they are the next step's; rejected, the damping grows and the last accepted ones
 /// are solved again. False if it did not converge.
 #[allow(clippy::too_many_arguments)]
@@ -784,6 +787,7 @@ fn descend(
     huber: f32,
     st: &mut State,
     tol: f64,
+    free_tol: f64,
 ) -> bool {
     for _ in 0..MAX_ITERATIONS {
         let (mut a, b) = normal64(&st.normal);
@@ -809,7 +813,7 @@ fn descend(
         if !moved.is_finite() {
             return false;
         }
-        if moved < tol
+        if moved < free_tol
             && st.lambda <= 1e-2
             && (q[2] - st.p[2]).abs() < FREE_STEP
             && (q[3] - st.p[3]).abs() < FREE_STEP
@@ -920,13 +924,40 @@ fn fit_samples(
         lambda: 1e-3,
     };
     if stride > 1 {
-        if !descend(samples, stride, &grid, cell, huber, &mut st, COARSE_CELLS) {
+        let ok = descend(
+            samples,
+            stride,
+            &grid,
+            cell,
+            huber,
+            &mut st,
+            COARSE_CELLS,
+            COARSE_CELLS,
+        );
+        if !ok {
             return None;
         }
         st.normal = pass(samples, 1, &grid, &Fast::new(&st.p, cell), huber, None);
         st.lambda = st.lambda.min(1e-3);
     }
-    if !descend(samples, 1, &grid, cell, huber, &mut st, CONVERGED_CELLS) {
+    // After a coarse descent the first step is taken without evaluating it if under
+    // FINE_FREE_CELLS; from the start (few samples, no coarse descent) only the last one.
+    let free = if stride > 1 {
+        FINE_FREE_CELLS
+    } else {
+        CONVERGED_CELLS
+    };
+    let ok = descend(
+        samples,
+        1,
+        &grid,
+        cell,
+        huber,
+        &mut st,
+        CONVERGED_CELLS,
+        free,
+    );
+    if !ok {
         return None;
     }
     let p = st.p;
@@ -1045,22 +1076,29 @@ mod tests {
                             gf = [0.0; NP];
                             gf[if black { 0 } else { 1 }] = 1.0;
                             let tol = if black { 0.5 } else { 1e-3 };
-                            assert!((vf as f64 - vr).abs() < tol, "flat ({u}, {v}): {vf} vs {vr}");
+                            assert!(
+                                (vf as f64 - vr).abs() < tol,
+                                "flat ({u}, {v}): {vf} vs {vr}"
+                            );
                         }
                         Covered::Edge => {
                             edge += 1;
                             assert!((vf as f64 - vr).abs() < 0.01, "({u}, {v}): {vf} vs {vr}");
                         }
                     }
-                    pts.push((gr, gf));
+                    pts.push((gr, gf, matches!(covered, Covered::Flat { .. })));
                 }
-                // Per parameter, within 10⁻³ of its own value and of its largest size here.
+                // Per parameter, within 10⁻³ of its own value and of its largest size here; on
+                // flat pixels, whose derivatives the reference has only from the 3·10⁻⁵ tails
+                // of its kernel truncated at 4 s (magnified on the dark side by the gamma),
+                // within 2 % of that size.
                 for i in 0..NP {
-                    let scale = pts.iter().map(|(gr, _)| gr[i].abs()).fold(0.0, f64::max);
-                    for (gr, gf) in &pts {
+                    let scale = pts.iter().map(|(gr, ..)| gr[i].abs()).fold(0.0, f64::max);
+                    for (gr, gf, flat) in &pts {
                         let d = (gf[i] as f64 - gr[i]).abs();
+                        let tol = if *flat { 2e-2 } else { 1e-3 };
                         assert!(
-                            d <= 1e-3 * (gr[i].abs() + scale),
+                            d <= tol * (gr[i].abs() + scale),
                             "param {i}: {} vs {} (scale {scale})",
                             gf[i],
                             gr[i]
