@@ -375,6 +375,35 @@ trait Marks {
     fn can_start(&self, i0: usize, len: usize) -> bool;
     /// Raise pixel `i`'s mark to at least `v`; `false` ends the trace unfinished.
     fn mark(&mut self, i: usize, v: u8) -> bool;
+    /// Pixel `i` (which may lie outside the buffer) is about to be marked: bring its mark into
+    /// the cache (a hint only; see [`PREFETCH_STEPS`]).
+    #[inline(always)]
+    fn prefetch(&self, _i: isize) {}
+}
+
+/// How many steps ahead, along its current direction, the follower asks for the cache lines
+/// of the neighbour bytes and the marks it will need. A border that runs down the image
+/// touches a new cache line of both buffers at every step, and at 1280x720 the two buffers
+/// (0.9 MB each) do not fit the 1 MB L2 cache, so without the hint most vertical steps wait
+/// for L3 (the step chain is two dependent loads, nothing else to do meanwhile). Measured
+/// (`markerloc bench detect`, 10 images of the 1280x720 standard set, alternated in one run):
+/// border following 2.81 ms without, 2.54 / 2.21 / 2.32 ms at 4 / 8 / 16 steps; the
+/// 640x480 set (which fits L2) within noise.
+const PREFETCH_STEPS: isize = 8;
+
+/// Ask for the cache line of `base + i` (no effect on results: a prefetch never faults and
+/// reads nothing into the program; the pointer is not dereferenced).
+#[inline(always)]
+fn prefetch_at(base: *const u8, i: isize) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: `_mm_prefetch` is an SSE instruction (x86_64 baseline) that never faults,
+    // whatever the address; `wrapping_offset` makes no claim that it is in bounds.
+    unsafe {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        _mm_prefetch::<_MM_HINT_T0>(base.wrapping_offset(i) as *const i8);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (base, i);
 }
 
 impl Marks for [u8] {
@@ -388,6 +417,10 @@ impl Marks for [u8] {
             *m = (*m).max(v);
         }
         true
+    }
+    #[inline(always)]
+    fn prefetch(&self, i: isize) {
+        prefetch_at(self.as_ptr(), i);
     }
 }
 
@@ -476,6 +509,9 @@ impl Follower {
                 out.push([x, y]);
             }
             let i4 = i3 + off as isize;
+            let ahead = i4 + PREFETCH_STEPS * off as isize;
+            prefetch_at(neighbours.as_ptr(), ahead);
+            data.prefetch(ahead);
             if i4 == i0 && i3 == i1 {
                 return Some(len);
             }
