@@ -656,8 +656,7 @@ fn otsu(v: &[f32], min_std: f32) -> Option<f32> {
     let n = v.len();
     let mut sorted = [0f32; MAX_GRID * MAX_GRID];
     let sorted = &mut sorted[..n];
-    sorted.copy_from_slice(v);
-    sorted.sort_unstable_by(|a, b| a.total_cmp(b));
+    sort_total(v, sorted);
     let total: f32 = sorted.iter().sum();
     let mean = total / n as f32;
     let var = sorted.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / n as f32;
@@ -678,6 +677,40 @@ fn otsu(v: &[f32], min_std: f32) -> Option<f32> {
         }
     }
     Some(thr)
+}
+
+/// `v` sorted by [`f32::total_cmp`] into `out` (same length, at most `MAX_GRID²`), bit for bit
+/// what `sort_unstable_by(f32::total_cmp)` gives (equal keys are equal bits, so any correct
+/// sort gives the same array). Sorted as `u32` keys with that order ([`total_key`]): the
+/// comparison is then one integer compare instead of the key transform of both sides per
+/// compare, and sorting took half of decoding (perf, 1280x720 standard set, DICT_6X6_250:
+/// 64 cell means per candidate, several readings per candidate).
+fn sort_total(v: &[f32], out: &mut [f32]) {
+    let mut keys = [0u32; MAX_GRID * MAX_GRID];
+    let keys = &mut keys[..v.len().min(out.len())];
+    for (k, &x) in keys.iter_mut().zip(v) {
+        *k = total_key(x);
+    }
+    keys.sort_unstable();
+    for (o, &k) in out.iter_mut().zip(keys.iter()) {
+        *o = from_total_key(k);
+    }
+}
+
+/// The bits of `x` mapped so that unsigned order is [`f32::total_cmp`]'s: the transform
+/// `total_cmp` applies (negative values get their magnitude bits flipped) and the sign bit
+/// flipped, so that signed order becomes unsigned.
+#[inline(always)]
+fn total_key(x: f32) -> u32 {
+    let b = x.to_bits() as i32;
+    (b ^ (((b >> 31) as u32) >> 1) as i32) as u32 ^ 0x8000_0000
+}
+
+/// The inverse of [`total_key`].
+#[inline(always)]
+fn from_total_key(k: u32) -> f32 {
+    let t = (k ^ 0x8000_0000) as i32;
+    f32::from_bits((t ^ (((t >> 31) as u32) >> 1) as i32) as u32)
 }
 
 /// [`decode`] against local levels ([`local_grid`]), each size read once: the Coons reading,
@@ -1256,6 +1289,37 @@ mod tests {
         assert_eq!(ring.value(&v, [3.0, 0.5]), 2.5);
         assert_eq!(ring.value(&v, [5.5, 3.0]), 7.5);
         assert_eq!(ring.value(&v, [0.5, 3.5]), 17.0);
+    }
+
+    #[test]
+    fn sort_total_equals_sort_by_total_cmp() {
+        let mut seed = 7u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 32) as u32
+        };
+        let special = [0.0, -0.0, f32::NAN, -f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 1e-40];
+        for n in [0usize, 1, 2, 7, 36, 64, 100, 256] {
+            for round in 0..20 {
+                let v: Vec<f32> = (0..n)
+                    .map(|i| match round % 3 {
+                        // Any bit pattern (NaNs, subnormals, both signs).
+                        0 => f32::from_bits(next()),
+                        // Cell means: few distinct values, so many ties.
+                        1 => (next() % 8) as f32 * 31.5,
+                        _ => special[(next() as usize + i) % special.len()],
+                    })
+                    .collect();
+                let mut want = v.clone();
+                want.sort_unstable_by(|a, b| a.total_cmp(b));
+                let mut got = vec![0f32; n];
+                sort_total(&v, &mut got);
+                let bits = |x: &[f32]| x.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got), bits(&want), "n {n} round {round}");
+            }
+        }
     }
 
     #[test]
