@@ -497,9 +497,21 @@ fn approx_closed(
         let (dx, dy) = ((a[0] - b[0]) as i64, (a[1] - b[1]) as i64);
         dx * dx + dy * dy
     };
-    // Two far-apart anchors: the point farthest from point 0, then the one farthest from it.
-    let a = (0..n).max_by_key(|&i| d2(pts[i], pts[0]))?;
-    let b = (0..n).max_by_key(|&i| d2(pts[i], pts[a]))?;
+    // Two far-apart anchors: the point farthest from point 0, then the one farthest from it
+    // (the last of equally far ones, as `max_by_key` picks; a plain loop over the slice, which
+    // the compiler keeps free of bounds checks).
+    let farthest = |from: [i32; 2]| {
+        let mut best = (-1i64, 0usize);
+        for (i, &q) in pts.iter().enumerate() {
+            let d = d2(q, from);
+            if d >= best.0 {
+                best = (d, i);
+            }
+        }
+        best.1
+    };
+    let a = farthest(*pts.first()?);
+    let b = farthest(pts[a]);
     if a == b {
         return None;
     }
@@ -537,19 +549,25 @@ fn approx_closed(
         } else {
             (s + 1..n, 0..e)
         };
-        for i in first.chain(second) {
-            let (rx, ry) = ((pts[i][0] - p[0]) as f64, (pts[i][1] - p[1]) as f64);
-            let d = if norm2 > 0.0 {
-                let c = rx * dy - ry * dx;
-                c * c
-            } else {
-                rx * rx + ry * ry
-            };
-            if d > best {
-                best = d;
-                bi = i;
+        // The two ranges one after the other as plain slice loops (a chained iterator
+        // tested which half it was in at every point).
+        let mut farthest = |range: std::ops::Range<usize>| {
+            for (i, q) in pts[range.clone()].iter().enumerate() {
+                let (rx, ry) = ((q[0] - p[0]) as f64, (q[1] - p[1]) as f64);
+                let d = if norm2 > 0.0 {
+                    let c = rx * dy - ry * dx;
+                    c * c
+                } else {
+                    rx * rx + ry * ry
+                };
+                if d > best {
+                    best = d;
+                    bi = range.start + i;
+                }
             }
-        }
+        };
+        farthest(first);
+        farthest(second);
         if norm2 > 0.0 {
             best /= norm2;
         }
