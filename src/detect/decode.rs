@@ -1300,7 +1300,15 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             (seed >> 32) as u32
         };
-        let special = [0.0, -0.0, f32::NAN, -f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 1e-40];
+        let special = [
+            0.0,
+            -0.0,
+            f32::NAN,
+            -f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            1e-40,
+        ];
         for n in [0usize, 1, 2, 7, 36, 64, 100, 256] {
             for round in 0..20 {
                 let v: Vec<f32> = (0..n)
