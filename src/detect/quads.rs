@@ -236,7 +236,7 @@ fn line_corners(pts: &[[i32; 2]], v: &[usize; 4], q: &[[f64; 2]; 4], band: f64) 
         };
         let (mut sx, mut sy, mut c) = (0f64, 0f64, 0f64);
         for t in skip..=len - skip {
-            let p = pts[(s + t) % n];
+            let p = pts[wrap(s + t, n)];
             if !near(p) {
                 continue;
             }
@@ -250,7 +250,7 @@ fn line_corners(pts: &[[i32; 2]], v: &[usize; 4], q: &[[f64; 2]; 4], band: f64) 
         let (mx, my) = (sx / c, sy / c);
         let (mut xx, mut xy, mut yy) = (0f64, 0f64, 0f64);
         for t in skip..=len - skip {
-            let p = pts[(s + t) % n];
+            let p = pts[wrap(s + t, n)];
             if !near(p) {
                 continue;
             }
@@ -461,18 +461,18 @@ fn hull_quad(pts: &[[i32; 2]], v: &[usize], tol: f64, solidity: f64) -> Option<[
         let (s, e) = (q[i], q[(i + 1) % 4]);
         let (a, b) = (at(s), at(e));
         let len = (b[0] - a[0]).hypot(b[1] - a[1]).max(1e-9);
-        let mut t = (s + 1) % n;
+        let mut t = wrap(s + 1, n);
         while t != e {
             // Outside: on the far side of the chord from the polygon's interior.
             if -cross(a, b, at(t)) * orient / len > tol {
                 return None;
             }
-            t = (t + 1) % n;
+            t = wrap(t + 1, n);
         }
     }
     let contour_area = (0..n)
         .map(|i| {
-            let (a, b) = (pts[i], pts[(i + 1) % n]);
+            let (a, b) = (pts[i], pts[wrap(i + 1, n)]);
             (a[0] as i64 * b[1] as i64 - b[0] as i64 * a[1] as i64) as f64
         })
         .sum::<f64>()
@@ -481,6 +481,17 @@ fn hull_quad(pts: &[[i32; 2]], v: &[usize], tol: f64, solidity: f64) -> Option<[
         return None;
     }
     Some(q)
+}
+
+/// `k` (below `2n`) as an index into a closed contour of `n` points: `k % n` without the
+/// division, which per contour point was a visible part of the quad stage (perf, 640x480 set).
+#[inline(always)]
+fn wrap(k: usize, n: usize) -> usize {
+    if k >= n {
+        k - n
+    } else {
+        k
+    }
 }
 
 /// Douglas–Peucker on a closed contour. Writes up to `out.len()` vertex indices into `out` and
