@@ -386,9 +386,11 @@ trait Marks {
 /// touches a new cache line of both buffers at every step, and at 1280x720 the two buffers
 /// (0.9 MB each) do not fit the 1 MB L2 cache, so without the hint most vertical steps wait
 /// for L3 (the step chain is two dependent loads, nothing else to do meanwhile). Measured
-/// (`markerloc bench detect`, 10 images of the 1280x720 standard set, alternated in one run):
-/// border following 2.81 ms without, 2.54 / 2.21 / 2.32 ms at 4 / 8 / 16 steps; the
-/// 640x480 set (which fits L2) within noise.
+/// (`markerloc bench detect`, the 1280x720 standard set, alternated in one run): with a build
+/// running on the other core, border following 2.81 ms without, 2.54 / 2.21 / 2.32 ms at
+/// 4 / 8 / 16 steps (median of paired rounds later: 0.70× at 8); with the other core
+/// quieter only about 0.94× (the lines then come from L3 fast enough). The 640x480 set,
+/// which fits L2, within noise either way.
 const PREFETCH_STEPS: isize = 8;
 
 /// Ask for the cache line of `base + i` (no effect on results: a prefetch never faults and
