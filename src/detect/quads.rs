@@ -236,7 +236,7 @@ fn line_corners(pts: &[[i32; 2]], v: &[usize; 4], q: &[[f64; 2]; 4], band: f64) 
         };
         let (mut sx, mut sy, mut c) = (0f64, 0f64, 0f64);
         for t in skip..=len - skip {
-            let p = pts[(s + t) % n];
+            let p = pts[wrap(s + t, n)];
             if !near(p) {
                 continue;
             }
@@ -250,7 +250,7 @@ fn line_corners(pts: &[[i32; 2]], v: &[usize; 4], q: &[[f64; 2]; 4], band: f64) 
         let (mx, my) = (sx / c, sy / c);
         let (mut xx, mut xy, mut yy) = (0f64, 0f64, 0f64);
         for t in skip..=len - skip {
-            let p = pts[(s + t) % n];
+            let p = pts[wrap(s + t, n)];
             if !near(p) {
                 continue;
             }
@@ -461,18 +461,18 @@ fn hull_quad(pts: &[[i32; 2]], v: &[usize], tol: f64, solidity: f64) -> Option<[
         let (s, e) = (q[i], q[(i + 1) % 4]);
         let (a, b) = (at(s), at(e));
         let len = (b[0] - a[0]).hypot(b[1] - a[1]).max(1e-9);
-        let mut t = (s + 1) % n;
+        let mut t = wrap(s + 1, n);
         while t != e {
             // Outside: on the far side of the chord from the polygon's interior.
             if -cross(a, b, at(t)) * orient / len > tol {
                 return None;
             }
-            t = (t + 1) % n;
+            t = wrap(t + 1, n);
         }
     }
     let contour_area = (0..n)
         .map(|i| {
-            let (a, b) = (pts[i], pts[(i + 1) % n]);
+            let (a, b) = (pts[i], pts[wrap(i + 1, n)]);
             (a[0] as i64 * b[1] as i64 - b[0] as i64 * a[1] as i64) as f64
         })
         .sum::<f64>()
@@ -481,6 +481,17 @@ fn hull_quad(pts: &[[i32; 2]], v: &[usize], tol: f64, solidity: f64) -> Option<[
         return None;
     }
     Some(q)
+}
+
+/// `k` (below `2n`) as an index into a closed contour of `n` points: `k % n` without the
+/// division, which per contour point was a visible part of the quad stage (perf, 640x480 set).
+#[inline(always)]
+fn wrap(k: usize, n: usize) -> usize {
+    if k >= n {
+        k - n
+    } else {
+        k
+    }
 }
 
 /// Douglas–Peucker on a closed contour. Writes up to `out.len()` vertex indices into `out` and
@@ -497,9 +508,21 @@ fn approx_closed(
         let (dx, dy) = ((a[0] - b[0]) as i64, (a[1] - b[1]) as i64);
         dx * dx + dy * dy
     };
-    // Two far-apart anchors: the point farthest from point 0, then the one farthest from it.
-    let a = (0..n).max_by_key(|&i| d2(pts[i], pts[0]))?;
-    let b = (0..n).max_by_key(|&i| d2(pts[i], pts[a]))?;
+    // Two far-apart anchors: the point farthest from point 0, then the one farthest from it
+    // (the last of equally far ones, as `max_by_key` picks; a plain loop over the slice, which
+    // the compiler keeps free of bounds checks).
+    let farthest = |from: [i32; 2]| {
+        let mut best = (-1i64, 0usize);
+        for (i, &q) in pts.iter().enumerate() {
+            let d = d2(q, from);
+            if d >= best.0 {
+                best = (d, i);
+            }
+        }
+        best.1
+    };
+    let a = farthest(*pts.first()?);
+    let b = farthest(pts[a]);
     if a == b {
         return None;
     }
@@ -537,19 +560,25 @@ fn approx_closed(
         } else {
             (s + 1..n, 0..e)
         };
-        for i in first.chain(second) {
-            let (rx, ry) = ((pts[i][0] - p[0]) as f64, (pts[i][1] - p[1]) as f64);
-            let d = if norm2 > 0.0 {
-                let c = rx * dy - ry * dx;
-                c * c
-            } else {
-                rx * rx + ry * ry
-            };
-            if d > best {
-                best = d;
-                bi = i;
+        // The two ranges one after the other as plain slice loops (a chained iterator
+        // tested which half it was in at every point).
+        let mut farthest = |range: std::ops::Range<usize>| {
+            for (i, q) in pts[range.clone()].iter().enumerate() {
+                let (rx, ry) = ((q[0] - p[0]) as f64, (q[1] - p[1]) as f64);
+                let d = if norm2 > 0.0 {
+                    let c = rx * dy - ry * dx;
+                    c * c
+                } else {
+                    rx * rx + ry * ry
+                };
+                if d > best {
+                    best = d;
+                    bi = range.start + i;
+                }
             }
-        }
+        };
+        farthest(first);
+        farthest(second);
         if norm2 > 0.0 {
             best /= norm2;
         }
