@@ -254,13 +254,10 @@ fn map_fixes_are_consistent() {
 /// The pixel σ prior (`PoseOptions::prior_pixel_sigma`, fitted on other walks by
 /// tests/corner_noise.rs) covers the detector's corner noise on these frames, size by size:
 /// every detected marker against its exact projection, per side bin σ² = mean eᵀK⁻¹e / 8 (the
-/// statistic the covariance uses), between 0.6 and 1.1 of the prior. Not 1 ± 0.25: with the
-/// blurred-grid fit of small markers (`detect::edge_model`, default since 2026-12-25) the
-/// measured σ is about 0.75 × the prior, and a prior fitted to it (0.062 px · (40 px / s)^0.31)
-/// made the fixes over-confident (single-marker NEES6 1.65 × 6, 5.9 % beyond χ²₆'s 99 %): the
-/// fit's corner errors are correlated across the four corners (a shared blur and gamma), which
-/// the per-corner shape K does not model. The prior stays the one fitted before it, which keeps
-/// every NEES mean in the band (the tests above): docs/POSE.md. Also
+/// statistic the covariance uses), within 25 % of the prior. (With the opt-in blurred-grid fit
+/// of small markers, `detect::edge_model`, the measured σ is 0.74–0.75 × the prior; a prior
+/// fitted to that made the fixes over-confident, since the fit's corner errors are correlated
+/// across the four corners, which the per-corner shape K does not model: docs/POSE.md.) Also
 /// checks there is no radial corner bias left (corners pulled inside the marker make every
 /// marker look farther and every covariance optimistic in depth), which no σ could absorb.
 #[test]
@@ -321,7 +318,7 @@ fn pixel_sigma_prior_is_the_measured_corner_noise() {
         if m >= 50 {
             checked += 1;
             assert!(
-                (0.6..=1.1).contains(&ratio),
+                (ratio - 1.0).abs() < 0.25,
                 "side {}–{} px: corner noise {ratio:.2} × the prior",
                 w[0],
                 w[1]

@@ -77,11 +77,11 @@ pub struct DetectorArgs {
     /// each marker's own cells (blur + gamma or ink spread; on by default).
     #[arg(long)]
     pub no_edge_ruler: bool,
-    /// Do not fit the blurred-grid model to markers whose cells are too small for the ruler
-    /// (under 4 px; on by default: unbiased corners of far markers on gamma-encoded cameras,
-    /// for +15–30 % detection time).
+    /// Fit a blurred-grid model to markers whose cells are too small for the ruler (under
+    /// 4 px): unbiased corners of far markers on gamma-encoded cameras, at +50 % detection time
+    /// (off by default).
     #[arg(long)]
-    pub no_edge_model: bool,
+    pub edge_model: bool,
     /// OpenCV's candidate quads: exactly four polygon vertices, the contour point count as the
     /// size limit, corners at the vertices (the default also reduces 5–6 vertex polygons to
     /// their four straightest sides, measures the size on the sides, and puts the corners where
@@ -148,8 +148,8 @@ pub fn build_detector(a: &DetectorArgs) -> anyhow::Result<Detector> {
     if a.no_edge_ruler {
         p.edge_ruler = false;
     }
-    if a.no_edge_model {
-        p.edge_model = false;
+    if a.edge_model {
+        p.edge_model = true;
     }
     if a.no_refine {
         p.corner_refinement = markerloc::detect::CornerRefinement::None;

@@ -282,7 +282,7 @@ fn marker_pose(args: &Args) -> anyhow::Result<MarkerView> {
         no_refine: false,
         edge_gamma: None,
         no_edge_ruler: false,
-        no_edge_model: false,
+        edge_model: false,
         opencv_quads: false,
     };
     let he = read_handeye(&he_path)?;

@@ -245,8 +245,8 @@ pub struct DetectorParams {
     /// `refine::RULER_MIN_CELL_PX`), fit a blurred-grid model of the decoded marker to its
     /// pixels (`edge_model`: black and white, blur σ, gamma, edge offset) and undo the offset
     /// it finds (with `edge_ruler`): the far markers whose corners a gamma-encoded camera puts
-    /// a third of a pixel inside. On by default (+15–30 % detection time); off with
-    /// `[detector] edge_model = false` or `--no-edge-model`.
+    /// a third of a pixel inside. Off by default: it costs half the detection time again;
+    /// opt in with `[detector] edge_model = true` or `--edge-model`.
     /// A recording made before this existed has no such field and replays without it
     /// (`#[serde(default)]` here: off), as it was made.
     #[serde(default)]
@@ -309,7 +309,7 @@ impl Default for DetectorParams {
             corner_refinement: CornerRefinement::Lines,
             edge_gamma: 1.0,
             edge_ruler: true,
-            edge_model: true,
+            edge_model: false,
             detect_inverted_marker: false,
             dark_hole_candidates: true,
             threads: 1,
