@@ -78,8 +78,8 @@ pub struct DetectorArgs {
     #[arg(long)]
     pub no_edge_ruler: bool,
     /// Fit a blurred-grid model to markers whose cells are too small for the ruler (under
-    /// 4 px): unbiased corners of far markers on gamma-encoded cameras, at +50 % detection time
-    /// (off by default).
+    /// 4 px): unbiased corners of far markers on gamma-encoded cameras, at +15–30 % detection
+    /// time (off by default).
     #[arg(long)]
     pub edge_model: bool,
     /// OpenCV's candidate quads: exactly four polygon vertices, the contour point count as the

@@ -245,8 +245,10 @@ pub struct DetectorParams {
     /// `refine::RULER_MIN_CELL_PX`), fit a blurred-grid model of the decoded marker to its
     /// pixels (`edge_model`: black and white, blur σ, gamma, edge offset) and undo the offset
     /// it finds (with `edge_ruler`): the far markers whose corners a gamma-encoded camera puts
-    /// a third of a pixel inside. Off by default: it costs half the detection time again;
-    /// opt in with `[detector] edge_model = true` or `--edge-model`.
+    /// a third of a pixel inside. Off by default: it costs +15–30 % of detection time, and on
+    /// `tests/map_measure.rs`'s γ 2.2 room (read with `edge_gamma` 2.2) the built map's shape
+    /// is worse with it (6.1 mm aligned RMS against 3.8 mm; not yet understood). Opt in with
+    /// `[detector] edge_model = true` or `--edge-model`.
     /// A recording made before this existed has no such field and replays without it
     /// (`#[serde(default)]` here: off), as it was made.
     #[serde(default)]
